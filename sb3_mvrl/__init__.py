@@ -1,0 +1,6 @@
+"""sb3-mvrl: multi-view reinforcement learning for Stable-Baselines3."""
+
+from sb3_mvrl import envs  # noqa: F401  (registers the partially observed task ids)
+from sb3_mvrl.version import __version__
+
+__all__ = ["__version__"]
