@@ -1,6 +1,8 @@
 """sb3-mvrl: multi-view reinforcement learning for Stable-Baselines3."""
 
 from sb3_mvrl import envs  # noqa: F401  (registers the partially observed task ids)
+from sb3_mvrl.common.buffers import MultiViewReplayBuffer
+from sb3_mvrl.mvrl import MVRL, MlpMultiViewPolicy, MultiViewPolicy
 from sb3_mvrl.version import __version__
 
-__all__ = ["__version__"]
+__all__ = ["MVRL", "MlpMultiViewPolicy", "MultiViewPolicy", "MultiViewReplayBuffer", "__version__"]

@@ -1,0 +1,82 @@
+"""
+History-view learning check: MVRL on PendulumNoVel-v1 (rl-zoo3's Pendulum with the velocity zeroed).
+
+Settings follow the issue's protocol: 30k steps, gamma 0.98, learning_starts 1e4, every other setting MVRL's
+default unless a named variant overrides it; deterministic evaluation every 5k steps over 10 episodes on a
+separate env. Results are appended to a JSON-lines file as each run ends, and runs already there are
+skipped, so the script can be stopped and started again.
+
+    python benchmarks/pendulum_novel.py --variants default --seeds 1 2 3 --threads 1
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rl_zoo3.import_envs  # noqa: F401  (registers PendulumNoVel-v1)
+import torch as th
+from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_mvrl import MVRL
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "separate_encoders": {"policy_kwargs": {"share_features_extractor": False}},
+    "lr_1e-3": {"learning_rate": 1e-3},
+    "no_future": {"policy_kwargs": {"views": ("history", "present")}},
+    "no_history": {"policy_kwargs": {"views": ("present", "future")}},
+    "history_only": {"policy_kwargs": {"views": ("history",)}},
+}
+
+
+def run(variant: str, seed: int, steps: int, eval_freq: int) -> dict[str, Any]:
+    env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=seed)
+    # Evaluation episodes use their own seeds, never the training env's
+    eval_env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=10_000 + seed)
+    eval_callback = EvalCallback(eval_env, eval_freq=eval_freq, n_eval_episodes=10, deterministic=True, verbose=0)
+    kwargs: dict[str, Any] = {"gamma": 0.98, "learning_starts": 10_000, **VARIANTS[variant]}
+    model = MVRL("MlpMultiViewPolicy", env, seed=seed, **kwargs)
+    start = time.time()
+    model.learn(steps, callback=eval_callback)
+    returns = [float(np.mean(r)) for r in eval_callback.evaluations_results]
+    return {
+        "variant": variant,
+        "seed": seed,
+        "steps": steps,
+        "final": returns[-1],
+        "last5": float(np.mean(returns[-5:])),
+        "evaluations": returns,
+        "seconds": round(time.time() - start, 1),
+        "threads": th.get_num_threads(),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--variants", nargs="+", default=["default"], choices=sorted(VARIANTS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
+    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--eval-freq", type=int, default=5_000)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "pendulum_novel.jsonl")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    done = set()
+    if args.out.exists():
+        done = {(r["variant"], r["seed"], r["steps"]) for r in map(json.loads, args.out.read_text().splitlines())}
+    for variant in args.variants:
+        for seed in args.seeds:
+            if (variant, seed, args.steps) in done:
+                continue
+            result = run(variant, seed, args.steps, args.eval_freq)
+            print(json.dumps(result), flush=True)
+            with args.out.open("a") as file:
+                file.write(json.dumps(result) + "\n")
+
+
+if __name__ == "__main__":
+    main()

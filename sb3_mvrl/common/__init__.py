@@ -1,0 +1,1 @@
+"""Common building blocks shared by the multi-view algorithms."""

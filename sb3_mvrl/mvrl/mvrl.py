@@ -1,0 +1,323 @@
+"""MVRL: TD3 on multi-view (history, present, future) features, with a history replay buffer."""
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from torch.nn import functional as F
+
+from sb3_mvrl.common.buffers import MultiViewReplayBuffer
+from sb3_mvrl.common.history import HistoryState, push_history, reset_history
+from sb3_mvrl.mvrl.policies import MlpMultiViewPolicy, MultiViewActor, MultiViewCritic, MultiViewPolicy, check_spaces
+
+SelfMVRL = TypeVar("SelfMVRL", bound="MVRL")
+
+
+class MVRL(OffPolicyAlgorithm):
+    """
+    Multi-view reinforcement learning (MVRL) for tasks whose observation is not a sufficient state.
+
+    The policy acts on three views of each step: the last ``history_length`` (observation, action) pairs,
+    the current observation, and a learned prediction of what follows (next observation and reward). The
+    updates are TD3's: twin critics with clipped double-Q, target policy smoothing, delayed actor and target
+    updates; the future head adds an auxiliary loss. Paper: Li, Zhu, Wang, "Multi-view reinforcement learning
+    for sequential decision-making with insufficient state information", IJMLC 2024.
+
+    Defaults follow the paper where they make sense: ``history_length=15``, ``tau=0.02``, target policy noise
+    0.2 clipped at 0.5, policy delay 2, learning rate 3e-4, batch size 256, and Gaussian exploration noise of
+    standard deviation ``exploration_noise=0.1`` when no ``action_noise`` is given.
+
+    :param policy: The policy model to use (``"MlpMultiViewPolicy"`` or a ``MultiViewPolicy`` subclass)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: learning rate for Adam, the same for actor and critic; can be a schedule
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: the soft update coefficient ("Polyak update", between 0 and 1)
+    :param gamma: the discount factor
+    :param train_freq: Update the model every ``train_freq`` steps, or a tuple like ``(5, "step")``
+        or ``(2, "episode")``
+    :param gradient_steps: How many gradient steps to do after each rollout (-1: as many as env steps)
+    :param action_noise: the exploration noise; None means Gaussian noise of std ``exploration_noise``
+    :param exploration_noise: standard deviation of the default Gaussian exploration noise (0 turns it off)
+    :param replay_buffer_class: a ``MultiViewReplayBuffer`` subclass (default: ``MultiViewReplayBuffer``)
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
+    :param optimize_memory_usage: not supported (the buffer already stores each transition once)
+    :param history_length: number of past (observation, action) pairs the policy sees
+    :param policy_delay: the actor and the targets are updated once every ``policy_delay`` critic updates
+    :param target_policy_noise: Standard deviation of Gaussian noise added to target policy (smoothing noise)
+    :param target_noise_clip: Limit for absolute value of target policy smoothing noise
+    :param future_coef: weight of the future head's auxiliary loss
+    :param stats_window_size: Window size for the rollout logging
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation (``net_arch``,
+        ``views``, ``history_hidden_size``, ``share_features_extractor``, ...)
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpMultiViewPolicy": MlpMultiViewPolicy}
+    policy: MultiViewPolicy
+    actor: MultiViewActor
+    actor_target: MultiViewActor
+    critic: MultiViewCritic
+    critic_target: MultiViewCritic
+    replay_buffer: MultiViewReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[MultiViewPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.02,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        exploration_noise: float = 0.1,
+        replay_buffer_class: type[MultiViewReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        history_length: int = 15,
+        policy_delay: int = 2,
+        target_policy_noise: float = 0.2,
+        target_noise_clip: float = 0.5,
+        future_coef: float = 1.0,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if history_length < 1:
+            raise ValueError(f"history_length must be at least 1, got {history_length}.")
+        if optimize_memory_usage:
+            raise ValueError(
+                "MVRL does not support optimize_memory_usage=True (its replay buffer stores each transition once, "
+                "whatever the history length). Pass optimize_memory_usage=False."
+            )
+        if replay_buffer_class is not None and not (
+            isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, MultiViewReplayBuffer)
+        ):
+            raise ValueError(
+                f"MVRL needs a replay buffer that rebuilds history windows, got {replay_buffer_class}. "
+                "Pass replay_buffer_class=None or a subclass of sb3_mvrl.MultiViewReplayBuffer."
+            )
+        policy_kwargs = dict(policy_kwargs or {})
+        if policy_kwargs.setdefault("history_length", history_length) != history_length:
+            raise ValueError(
+                f"policy_kwargs['history_length']={policy_kwargs['history_length']} differs from "
+                f"history_length={history_length}: set it once, with MVRL(history_length=...)."
+            )
+        replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
+        replay_buffer_kwargs["history_length"] = history_length
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class or MultiViewReplayBuffer,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=False,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            # Checked in _setup_model with an error that names the fix
+            supported_action_spaces=None,
+            support_multi_env=True,
+        )
+        self.history_length = history_length
+        self.exploration_noise = exploration_noise
+        self.policy_delay = policy_delay
+        self.target_noise_clip = target_noise_clip
+        self.target_policy_noise = target_policy_noise
+        self.future_coef = future_coef
+        # Per-env windows of the training rollouts (kept apart from the states that predict() hands out)
+        self._history: HistoryState | None = None
+
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        check_spaces(self.observation_space, self.action_space)
+        super()._setup_model()
+        if self.action_noise is None and self.exploration_noise > 0:
+            assert isinstance(self.action_space, spaces.Box)
+            action_dim = int(np.prod(self.action_space.shape))
+            self.action_noise = NormalActionNoise(np.zeros(action_dim), self.exploration_noise * np.ones(action_dim))
+        self._create_aliases()
+
+    def _create_aliases(self) -> None:
+        self.actor = self.policy.actor
+        self.actor_target = self.policy.actor_target
+        self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        last_obs = self._last_obs
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if self._last_obs is not last_obs or self._history is None:
+            # The envs were reset: every env starts a new episode, in the windows and in the buffer
+            self._history = self.policy.initial_state(self.n_envs)
+            self.replay_buffer.start_new_episodes()
+        return result
+
+    def _sample_action(
+        self,
+        learning_starts: int,
+        action_noise: ActionNoise | None = None,
+        n_envs: int = 1,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # As SB3's, but the policy acts on the training windows
+        if self.num_timesteps < learning_starts:
+            unscaled_action = np.array([self.action_space.sample() for _ in range(n_envs)])
+        else:
+            assert self._last_obs is not None, "self._last_obs was not set"
+            unscaled_action, _ = self.policy.predict(self._last_obs, state=self._history)  # type: ignore[arg-type]
+        scaled_action = self.policy.scale_action(unscaled_action)
+        if action_noise is not None:
+            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        assert self._history is not None
+        # The window gets exactly what the buffer stores: the observation acted on and the scaled action
+        self._history = push_history(self._history, self._last_obs, buffer_action)  # type: ignore[arg-type]
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        self._history = reset_history(self._history, dones)
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        use_future = "future" in self.policy.views
+        shared = self.actor.features_extractor is None
+        actor_losses, critic_losses, future_losses = [], [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            current = (data.observations, data.history_observations, data.history_actions, data.history_mask)
+            following = (
+                data.next_observations,
+                data.next_history_observations,
+                data.next_history_actions,
+                data.next_history_mask,
+            )
+
+            with th.no_grad():
+                # Target policy smoothing and clipped double-Q, on the target encoders' features
+                next_features = self.critic_target.features_extractor(*following)
+                next_actor_features = next_features if shared else self.policy.actor_features(*following, target=True)
+                noise = (
+                    data.actions.clone()
+                    .normal_(0, self.target_policy_noise)
+                    .clamp(-self.target_noise_clip, self.target_noise_clip)
+                )
+                next_actions = (self.actor_target(next_actor_features) + noise).clamp(-1, 1)
+                next_q_values = th.cat(self.critic_target(next_features, next_actions), dim=1)
+                next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+                target_q_values = data.rewards + (1 - data.dones) * self.gamma * next_q_values
+
+            # The critic loss and the future head's auxiliary loss train the critic's encoder end to end
+            features = self.critic.features_extractor(*current)
+            critic_loss = sum(F.mse_loss(q, target_q_values) for q in self.critic(features, data.actions))
+            assert isinstance(critic_loss, th.Tensor)
+            loss = critic_loss
+            if use_future:
+                future_loss = self.critic.features_extractor.future_loss(features, data.next_observations, data.rewards)
+                future_losses.append(future_loss.item())
+                loss = loss + self.future_coef * future_loss
+            critic_losses.append(critic_loss.item())
+            self.critic.optimizer.zero_grad()
+            loss.backward()
+            self.critic.optimizer.step()
+
+            if self._n_updates % self.policy_delay == 0:
+                # The actor loss never trains the critic's encoder: its features are detached
+                critic_features = features.detach()
+                actor_features = critic_features if shared else self.policy.actor_features(*current)
+                actor_loss = -self.critic.q1_forward(critic_features, self.actor(actor_features)).mean()
+                actor_losses.append(actor_loss.item())
+                if use_future and not shared:
+                    extractor = self.actor.features_extractor
+                    assert extractor is not None
+                    actor_loss = actor_loss + self.future_coef * extractor.future_loss(
+                        actor_features, data.next_observations, data.rewards
+                    )
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if len(actor_losses) > 0:
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if len(future_losses) > 0:
+            self.logger.record("train/future_loss", np.mean(future_losses))
+
+    def learn(
+        self: SelfMVRL,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "MVRL",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMVRL:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "actor", "critic", "actor_target", "critic_target"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
+        return state_dicts, []

@@ -1,0 +1,445 @@
+"""Multi-view actor-critic policy: a history GRU, a present MLP and a predictive future head, fused."""
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_mvrl.common.history import HistoryState, empty_history, push_history, reset_history
+
+VIEWS = ("history", "present", "future")
+
+
+def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """
+    Raise a ``ValueError`` that names the fix when the spaces do not suit ``MlpMultiViewPolicy``.
+
+    :param observation_space: the env's observation space
+    :param action_space: the env's action space
+    """
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(
+            f"MVRL needs a continuous (Box) action space, got {action_space}. For discrete actions use DQN or QR-DQN."
+        )
+    if isinstance(observation_space, spaces.Dict):
+        raise ValueError(
+            "MlpMultiViewPolicy takes flat vector observations, got a Dict observation space. "
+            "Wrap the env in gymnasium.wrappers.FlattenObservation."
+        )
+    if not isinstance(observation_space, spaces.Box):
+        raise ValueError(f"MlpMultiViewPolicy takes a Box observation space, got {observation_space}.")
+    if is_image_space(observation_space, check_channels=False) or len(observation_space.shape) != 1:
+        raise ValueError(
+            f"MlpMultiViewPolicy takes 1-D vector observations, got shape {observation_space.shape}. "
+            "Images are not supported; flatten other observations with gymnasium.wrappers.FlattenObservation."
+        )
+
+
+class MultiViewExtractor(nn.Module):
+    """
+    Fuses the three views of a step into one feature vector.
+
+    - history: a GRU over the window of (observation, action, mask) triples, oldest first; the mask is an
+      input channel so that an all-zero observation (a flickering sensor) is not mistaken for padding.
+      Padding sits before the first real step, so the final hidden state always comes after the real steps.
+    - present: an MLP over the current observation.
+    - future: an embedding of (history, present) from which a linear head predicts the next observation
+      and the reward; it is trained by the auxiliary loss :meth:`future_loss`, and the prediction is the
+      last ``obs_dim + 1`` features. The embedding is the future view used for clustering.
+
+    :param observation_space: flat Box observation space
+    :param action_space: Box action space
+    :param views: the views to use, any of ``("history", "present", "future")``
+    :param history_hidden_size: width of the history input layer and of the GRU
+    :param present_dim: output width of the present MLP
+    :param future_dim: width of the future embedding
+    :param activation_fn: activation function
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        views: Sequence[str] = VIEWS,
+        history_hidden_size: int = 64,
+        present_dim: int = 64,
+        future_dim: int = 64,
+        activation_fn: type[nn.Module] = nn.ReLU,
+    ):
+        super().__init__()
+        self.views = tuple(views)
+        unknown = set(self.views) - set(VIEWS)
+        if unknown or len(set(self.views)) != len(self.views):
+            raise ValueError(f"views must be distinct names among {VIEWS}, got {views}.")
+        if not {"history", "present"} & set(self.views):
+            raise ValueError(f"views must contain 'history' or 'present' (the future head predicts from them), got {views}.")
+        self.obs_dim = int(np.prod(observation_space.shape))
+        action_dim = int(np.prod(action_space.shape))
+        features_dim = 0
+        if "history" in self.views:
+            self.history_input = nn.Sequential(nn.Linear(self.obs_dim + action_dim + 1, history_hidden_size), activation_fn())
+            self.history_gru = nn.GRU(history_hidden_size, history_hidden_size, batch_first=True)
+            self.history_norm = nn.LayerNorm(history_hidden_size)
+            features_dim += history_hidden_size
+        if "present" in self.views:
+            self.present_net = nn.Sequential(nn.Linear(self.obs_dim, present_dim), activation_fn())
+            features_dim += present_dim
+        if "future" in self.views:
+            self.future_net = nn.Sequential(nn.Linear(features_dim, future_dim), activation_fn())
+            self.future_head = nn.Linear(future_dim, self.obs_dim + 1)
+            features_dim += self.obs_dim + 1
+        self.features_dim = features_dim
+
+    def encode_views(
+        self,
+        observations: th.Tensor,
+        history_observations: th.Tensor,
+        history_actions: th.Tensor,
+        history_mask: th.Tensor,
+    ) -> dict[str, th.Tensor]:
+        """
+        The embedding of each view.
+
+        :param observations: (batch, obs_dim)
+        :param history_observations: (batch, n, obs_dim)
+        :param history_actions: (batch, n, action_dim)
+        :param history_mask: (batch, n)
+        :return: one (batch, dim) tensor per view, keyed by view name
+        """
+        embeddings: dict[str, th.Tensor] = {}
+        if "history" in self.views:
+            steps = th.cat([history_observations.flatten(2), history_actions, history_mask.unsqueeze(-1)], dim=-1)
+            _, last_hidden = self.history_gru(self.history_input(steps))
+            embeddings["history"] = self.history_norm(last_hidden[-1])
+        if "present" in self.views:
+            embeddings["present"] = self.present_net(observations.flatten(1))
+        if "future" in self.views:
+            embeddings["future"] = self.future_net(th.cat(list(embeddings.values()), dim=-1))
+        return embeddings
+
+    def forward(
+        self,
+        observations: th.Tensor,
+        history_observations: th.Tensor,
+        history_actions: th.Tensor,
+        history_mask: th.Tensor,
+    ) -> th.Tensor:
+        embeddings = self.encode_views(observations, history_observations, history_actions, history_mask)
+        parts = [embeddings[view] for view in ("history", "present") if view in embeddings]
+        if "future" in embeddings:
+            parts.append(self.future_head(embeddings["future"]))
+        return th.cat(parts, dim=-1)
+
+    def future_loss(self, features: th.Tensor, next_observations: th.Tensor, rewards: th.Tensor) -> th.Tensor:
+        """
+        Auxiliary loss of the future head: squared error of the predicted next observation and reward.
+
+        :param features: output of :meth:`forward`
+        :param next_observations: (batch, obs_dim)
+        :param rewards: (batch, 1)
+        :return: the scalar loss
+        """
+        prediction = features[:, -(self.obs_dim + 1) :]
+        return F.mse_loss(prediction[:, :-1], next_observations.flatten(1)) + F.mse_loss(prediction[:, -1:], rewards)
+
+
+class MultiViewActor(nn.Module):
+    """
+    Deterministic actor: an MLP with a tanh output over multi-view features.
+
+    :param features_dim: width of the features
+    :param action_dim: dimension of the action
+    :param net_arch: hidden layer sizes
+    :param activation_fn: activation function
+    :param features_extractor: its own encoder, or None when it reads the critic's (shared) features
+    """
+
+    def __init__(
+        self,
+        features_dim: int,
+        action_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+        features_extractor: MultiViewExtractor | None,
+    ):
+        super().__init__()
+        self.features_extractor = features_extractor
+        self.mu = nn.Sequential(*create_mlp(features_dim, action_dim, net_arch, activation_fn, squash_output=True))
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        return self.mu(features)
+
+
+class MultiViewCritic(nn.Module):
+    """
+    Twin (or more) Q-networks over the same multi-view features and the action.
+
+    :param features_extractor: the critic's encoder
+    :param action_dim: dimension of the action
+    :param net_arch: hidden layer sizes of each Q-network
+    :param activation_fn: activation function
+    :param n_critics: number of Q-networks
+    """
+
+    def __init__(
+        self,
+        features_extractor: MultiViewExtractor,
+        action_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+        n_critics: int = 2,
+    ):
+        super().__init__()
+        self.features_extractor = features_extractor
+        input_dim = features_extractor.features_dim + action_dim
+        self.q_networks = nn.ModuleList(
+            [nn.Sequential(*create_mlp(input_dim, 1, net_arch, activation_fn)) for _ in range(n_critics)]
+        )
+
+    def forward(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        qvalue_input = th.cat([features, actions], dim=1)
+        return tuple(q_net(qvalue_input) for q_net in self.q_networks)
+
+    def q1_forward(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Only the first Q-network (for the actor loss, as in TD3)."""
+        return self.q_networks[0](th.cat([features, actions], dim=1))
+
+
+class MultiViewPolicy(BasePolicy):
+    """
+    Policy class (actor, twin critics and their targets) for MVRL.
+
+    By default actor and critic share one encoder (``share_features_extractor=True``): the critic loss and
+    the future head's auxiliary loss train it, and the actor reads its features detached, as in SAC-AE and
+    DrQ. This is chosen from measurements on PendulumNoVel-v1 (see docs/design.md): it learns at least as
+    well as separate encoders while running one GRU pass less per update. With
+    ``share_features_extractor=False`` the actor has its own encoder, trained by the actor loss and the
+    auxiliary loss.
+
+    :param observation_space: flat Box observation space
+    :param action_space: Box action space
+    :param lr_schedule: learning rate schedule
+    :param history_length: number of past (observation, action) pairs in a window
+    :param net_arch: hidden layer sizes of the actor and critic MLPs, a list or a dict with ``pi`` and ``qf``
+    :param activation_fn: activation function
+    :param views: the views to use, any of ``("history", "present", "future")``; each ablation is one argument
+    :param history_hidden_size: width of the history GRU
+    :param present_dim: output width of the present MLP
+    :param future_dim: width of the future embedding
+    :param share_features_extractor: whether the actor reads the critic's encoder (see above)
+    :param n_critics: number of Q-networks
+    :param optimizer_class: the optimizer to use
+    :param optimizer_kwargs: additional keyword arguments for the optimizer
+    :param normalize_images: unused (kept for SB3 compatibility: images are not supported)
+    """
+
+    actor: MultiViewActor
+    actor_target: MultiViewActor
+    critic: MultiViewCritic
+    critic_target: MultiViewCritic
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        history_length: int = 15,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        views: Sequence[str] = VIEWS,
+        history_hidden_size: int = 64,
+        present_dim: int = 64,
+        future_dim: int = 64,
+        share_features_extractor: bool = True,
+        n_critics: int = 2,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = False,
+    ):
+        check_spaces(observation_space, action_space)
+        if history_length < 1:
+            raise ValueError(f"history_length must be at least 1, got {history_length}.")
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+            normalize_images=normalize_images,
+        )
+        if net_arch is None:
+            net_arch = [256, 256]
+        if isinstance(net_arch, list):
+            actor_arch, critic_arch = net_arch, net_arch
+        else:
+            actor_arch, critic_arch = net_arch["pi"], net_arch["qf"]
+        self.history_length = history_length
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.views = tuple(views)
+        self.history_hidden_size = history_hidden_size
+        self.present_dim = present_dim
+        self.future_dim = future_dim
+        self.share_features_extractor = share_features_extractor
+        self.n_critics = n_critics
+        self.action_dim = int(np.prod(action_space.shape))
+        self.extractor_kwargs = dict(
+            views=self.views,
+            history_hidden_size=history_hidden_size,
+            present_dim=present_dim,
+            future_dim=future_dim,
+            activation_fn=activation_fn,
+        )
+        self._build(lr_schedule, actor_arch, critic_arch)
+
+    def make_extractor(self) -> MultiViewExtractor:
+        """A new encoder with this policy's settings."""
+        return MultiViewExtractor(self.observation_space, self.action_space, **self.extractor_kwargs)  # type: ignore[arg-type]
+
+    def _build(self, lr_schedule: Schedule, actor_arch: list[int], critic_arch: list[int]) -> None:
+        def make_critic() -> MultiViewCritic:
+            return MultiViewCritic(self.make_extractor(), self.action_dim, critic_arch, self.activation_fn, self.n_critics)
+
+        def make_actor() -> MultiViewActor:
+            extractor = None if self.share_features_extractor else self.make_extractor()
+            features_dim = self.critic.features_extractor.features_dim
+            return MultiViewActor(features_dim, self.action_dim, actor_arch, self.activation_fn, extractor)
+
+        self.critic, self.critic_target = make_critic(), make_critic()
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.actor, self.actor_target = make_actor(), make_actor()
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        # Target networks are only updated by polyak averaging
+        self.critic_target.train(False)
+        self.actor_target.train(False)
+        self.critic.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+        self.actor.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                history_length=self.history_length,
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                views=self.views,
+                history_hidden_size=self.history_hidden_size,
+                present_dim=self.present_dim,
+                future_dim=self.future_dim,
+                share_features_extractor=self.share_features_extractor,
+                n_critics=self.n_critics,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                lr_schedule=self._dummy_schedule,
+            )
+        )
+        return data
+
+    def actor_features(self, *inputs: th.Tensor, target: bool = False) -> th.Tensor:
+        """
+        Features the actor (or its target) acts on.
+
+        :param inputs: ``(observations, history_observations, history_actions, history_mask)``
+        :param target: use the target networks
+        :return: the features
+        """
+        actor, critic = (self.actor_target, self.critic_target) if target else (self.actor, self.critic)
+        extractor = critic.features_extractor if actor.features_extractor is None else actor.features_extractor
+        return extractor(*inputs)
+
+    def initial_state(self, n_envs: int) -> HistoryState:
+        """
+        The state at the start of an episode: windows of padding only.
+
+        :param n_envs: number of envs
+        :return: the state
+        """
+        return empty_history(n_envs, self.history_length, self.observation_space.shape, self.action_dim)  # type: ignore[arg-type]
+
+    def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(observation, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """Scaled action for observations at the start of an episode (empty history); use :meth:`predict` otherwise."""
+        assert isinstance(observation, th.Tensor)
+        state = self.initial_state(observation.shape[0])
+        return self.scaled_action(observation, state)
+
+    def scaled_action(self, observation: th.Tensor, state: HistoryState) -> th.Tensor:
+        """
+        The actor's action in [-1, 1].
+
+        :param observation: (n_envs, obs_dim) tensor
+        :param state: the windows that end at the previous step
+        :return: (n_envs, action_dim) tensor
+        """
+        history = [th.as_tensor(array, device=self.device) for array in state]
+        return self.actor(self.actor_features(observation.float(), *history))
+
+    def _check_state(self, state: tuple[np.ndarray, ...], n_envs: int) -> HistoryState:
+        expected = self.initial_state(n_envs)
+        if len(state) != 3 or any(np.shape(a) != b.shape for a, b in zip(state, expected, strict=False)):
+            shapes = tuple(b.shape for b in expected)
+            raise ValueError(
+                f"state must be (history_observations, history_actions, history_mask) with shapes {shapes}, "
+                f"got {tuple(np.shape(a) for a in state)}. Pass state=None at the start of an episode and then the "
+                "state that predict() returned."
+            )
+        return HistoryState(*(np.asarray(a, dtype=np.float32) for a in state))
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, HistoryState]:
+        """
+        Get the action from an observation and the history windows.
+
+        :param observation: the observation, with or without a leading n_envs dimension
+        :param state: ``(history_observations, history_actions, history_mask)`` with a leading n_envs
+            dimension, as returned by the previous call; None means the start of an episode
+        :param episode_start: where true, the env's window is cleared before acting
+        :param deterministic: unused (the actor is deterministic; exploration noise is added by MVRL)
+        :return: the actions and the windows that end at this step
+        """
+        self.set_training_mode(False)
+        obs_tensor, vectorized_env = self.obs_to_tensor(observation)
+        assert isinstance(obs_tensor, th.Tensor)
+        n_envs = obs_tensor.shape[0]
+        history = self.initial_state(n_envs) if state is None else self._check_state(state, n_envs)
+        if episode_start is not None:
+            history = reset_history(history, episode_start)
+        with th.no_grad():
+            scaled_actions = self.scaled_action(obs_tensor, history).cpu().numpy().reshape((-1, *self.action_space.shape))
+        actions = self.unscale_action(scaled_actions)
+        next_state = push_history(history, obs_tensor.cpu().numpy(), scaled_actions)
+        if not vectorized_env:
+            actions = actions.squeeze(axis=0)
+        return actions, next_state
+
+    def set_training_mode(self, mode: bool) -> None:
+        """
+        Put the actor and critic in training or evaluation mode (targets stay in evaluation mode).
+
+        :param mode: training mode when True
+        """
+        self.actor.train(mode)
+        self.critic.train(mode)
+        self.training = mode
+
+
+MlpMultiViewPolicy = MultiViewPolicy

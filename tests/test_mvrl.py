@@ -1,0 +1,197 @@
+"""MVRL behaves like an SB3 algorithm: learn, predict with history state, save/load, callbacks, seeding, errors."""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_mvrl import MVRL, MultiViewReplayBuffer
+from sb3_mvrl.common.history import push_history
+
+SMALL = dict(
+    learning_starts=50, batch_size=32, buffer_size=2_000, policy_kwargs=dict(net_arch=[32, 32], history_hidden_size=16)
+)
+
+
+def rollout_actions(model: MVRL, seed: int, n_steps: int = 30) -> np.ndarray:
+    """Actions of ``model`` over one episode prefix of Pendulum, carrying the history state."""
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=seed)
+    state, actions = None, []
+    for step in range(n_steps):
+        action, state = model.predict(obs, state=state, episode_start=np.array([step == 0]), deterministic=True)
+        actions.append(action)
+        obs, *_ = env.step(action)
+    return np.array(actions)
+
+
+def test_learn_predict_save_load(tmp_path):
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=0, **SMALL)
+    model.learn(300)
+    assert model.num_timesteps == 300 and model._n_updates > 0
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model")
+    np.testing.assert_array_equal(rollout_actions(model, seed=3), rollout_actions(loaded, seed=3))
+    for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
+        assert th.equal(a, b), name
+    assert loaded.history_length == model.history_length == 15
+    assert loaded.policy.views == ("history", "present", "future")
+    # The loaded model trains on
+    loaded.set_env(make_vec_env("Pendulum-v1", n_envs=1))
+    loaded.learn(60)
+    assert loaded.num_timesteps == 60
+
+
+def test_predict_state_is_the_history_window():
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=0, history_length=4, **{**SMALL, "learning_starts": 10})
+    model.learn(20)
+    obs = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, -0.5]], dtype=np.float32)
+    action, state = model.predict(obs)
+    assert action.shape == (2, 1) and np.all(np.abs(action) <= 2.0)
+    assert [a.shape for a in state] == [(2, 4, 3), (2, 4, 1), (2, 4)]
+    np.testing.assert_array_equal(state[2], [[0, 0, 0, 1], [0, 0, 0, 1]])
+    np.testing.assert_array_equal(state[0][:, -1], obs)
+    np.testing.assert_allclose(state[1][:, -1], action / 2.0, rtol=1e-6)
+    # The history changes the action; an episode start clears it
+    next_action, next_state = model.predict(obs, state=state)
+    assert not np.allclose(next_action, action)
+    restarted, restarted_state = model.predict(obs, state=next_state, episode_start=np.array([True, False]))
+    np.testing.assert_allclose(restarted[0], action[0], rtol=1e-6)
+    np.testing.assert_array_equal(restarted_state[2][0], [0, 0, 0, 1])
+    np.testing.assert_array_equal(restarted_state[2][1], [0, 1, 1, 1])
+    # A single (non-vectorized) observation works too
+    single, single_state = model.predict(obs[0])
+    assert single.shape == (1,) and single_state[0].shape == (1, 4, 3)
+    with pytest.raises(ValueError, match="state must be"):
+        model.predict(obs, state=(state[0][:1], state[1][:1], state[2][:1]))
+
+
+def test_training_windows_are_not_disturbed_by_evaluation():
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=0, **SMALL)
+    model.learn(80)
+    history = model._history
+    evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=2, seed=9), n_eval_episodes=2)
+    for a, b in zip(history, model._history, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_vecenv_vecnormalize_callbacks_tensorboard(tmp_path):
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=4, seed=0))
+    eval_env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=2, seed=1), training=False, norm_reward=False)
+    eval_callback = EvalCallback(eval_env, eval_freq=50, n_eval_episodes=2, log_path=str(tmp_path / "eval"), verbose=0)
+    checkpoint = CheckpointCallback(save_freq=50, save_path=str(tmp_path / "ckpt"), name_prefix="mvrl")
+    noise = NormalActionNoise(np.zeros(1), 0.2 * np.ones(1))
+    model = MVRL(
+        "MlpMultiViewPolicy",
+        env,
+        action_noise=noise,
+        train_freq=(2, "step"),
+        gradient_steps=3,
+        tensorboard_log=str(tmp_path / "tb"),
+        seed=0,
+        **SMALL,
+    )
+    model.learn(400, callback=[eval_callback, checkpoint], progress_bar=True)
+    assert model.num_timesteps == 400
+    # 4 envs, 2 steps per rollout, 3 gradient steps after each rollout once learning started
+    assert model._n_updates == 3 * len(range(56, 401, 8))
+    np.testing.assert_array_equal(np.load(tmp_path / "eval" / "evaluations.npz")["timesteps"], [200, 400])
+    assert sorted(os.listdir(tmp_path / "ckpt")) == ["mvrl_200_steps.zip", "mvrl_400_steps.zip"]
+    events = [f for _, _, files in os.walk(tmp_path / "tb") for f in files if f.startswith("events.out")]
+    assert events
+    assert model.replay_buffer.n_envs == 4 and model.replay_buffer.pos == 100
+    mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=2)
+    assert -2000 < mean <= 0
+
+
+def test_default_exploration_noise():
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", **SMALL)
+    assert isinstance(model.action_noise, NormalActionNoise)
+    np.testing.assert_allclose(model.action_noise._sigma, [0.1])
+    assert MVRL("MlpMultiViewPolicy", "Pendulum-v1", exploration_noise=0.0, **SMALL).action_noise is None
+
+
+def parameters_after_training(seed: int) -> list[th.Tensor]:
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=seed, device="cpu", **SMALL)
+    model.learn(200)
+    return [p.detach().clone() for p in model.policy.parameters()]
+
+
+def test_seeding_is_reproducible():
+    first, second, other = parameters_after_training(7), parameters_after_training(7), parameters_after_training(8)
+    assert all(th.equal(a, b) for a, b in zip(first, second, strict=True))
+    assert not all(th.equal(a, b) for a, b in zip(first, other, strict=True))
+
+
+@pytest.mark.parametrize("share", [True, False])
+@pytest.mark.parametrize("views", [("history", "present", "future"), ("present",), ("history",), ("history", "future")])
+def test_views_and_sharing_ablations(views, share):
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(views=views, share_features_extractor=share))
+    extractor = model.critic.features_extractor
+    assert extractor.views == views
+    assert hasattr(extractor, "history_gru") == ("history" in views)
+    assert hasattr(extractor, "future_head") == ("future" in views)
+    assert (model.actor.features_extractor is None) == share
+    before = [p.detach().clone() for p in model.critic.features_extractor.parameters()]
+    model.learning_starts = 40
+    model.batch_size = 16
+    model.learn(60)
+    after = list(model.critic.features_extractor.parameters())
+    # The critic's encoder is trained in every configuration
+    assert any(not th.equal(a, b) for a, b in zip(before, after, strict=True))
+
+
+class DictObsEnv(gym.Env):
+    observation_space = spaces.Dict({"a": spaces.Box(-1, 1, (2,))})
+    action_space = spaces.Box(-1, 1, (1,))
+
+
+class ImageObsEnv(gym.Env):
+    observation_space = spaces.Box(0, 255, (32, 32, 3), dtype=np.uint8)
+    action_space = spaces.Box(-1, 1, (1,))
+
+
+@pytest.mark.parametrize(
+    "make, kwargs, match",
+    [
+        (lambda: "CartPole-v1", {}, "continuous \\(Box\\) action space"),
+        (DictObsEnv, {}, "FlattenObservation"),
+        (ImageObsEnv, {}, "Images are not supported"),
+        (lambda: "Pendulum-v1", {"history_length": 0}, "history_length must be at least 1"),
+        (lambda: "Pendulum-v1", {"optimize_memory_usage": True}, "optimize_memory_usage=False"),
+        (lambda: "Pendulum-v1", {"replay_buffer_class": ReplayBuffer}, "subclass of sb3_mvrl.MultiViewReplayBuffer"),
+        (lambda: "Pendulum-v1", {"policy_kwargs": {"views": ("past",)}}, "views must be distinct names"),
+        (lambda: "Pendulum-v1", {"policy_kwargs": {"views": ("future",)}}, "must contain 'history' or 'present'"),
+        (lambda: "Pendulum-v1", {"policy_kwargs": {"history_length": 3}}, "set it once"),
+    ],
+)
+def test_bad_inputs_raise_at_construction(make, kwargs, match):
+    env = make()
+    with pytest.raises(ValueError, match=match):
+        MVRL("MlpMultiViewPolicy", env if isinstance(env, str) else env, **kwargs)
+
+
+def test_buffer_subclass_is_accepted():
+    class MyBuffer(MultiViewReplayBuffer):
+        pass
+
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", replay_buffer_class=MyBuffer, history_length=3, **SMALL)
+    assert type(model.replay_buffer) is MyBuffer and model.replay_buffer.history_length == 3
+
+
+def test_push_history_keeps_order():
+    state = MVRL("MlpMultiViewPolicy", "Pendulum-v1", history_length=3, **SMALL).policy.initial_state(1)
+    for step in range(4):
+        state = push_history(state, np.full((1, 3), step), np.full((1, 1), -step))
+    np.testing.assert_array_equal(state.observations[0, :, 0], [1, 2, 3])
+    np.testing.assert_array_equal(state.actions[0, :, 0], [-1, -2, -3])
+    np.testing.assert_array_equal(state.mask, [[1, 1, 1]])
