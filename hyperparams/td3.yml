@@ -1,0 +1,115 @@
+# TD3 on the sb3_mvrl task suite (docs/envs.md) and on the fully observed originals:
+# the RL Zoo's TD3 settings for MuJoCo and for Pendulum-v1. Other envs use the RL Zoo's own td3.yml.
+
+# === MuJoCo ===
+HalfCheetah-v5: &mujoco-defaults
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  learning_starts: 10000
+  noise_type: 'normal'
+  noise_std: 0.1
+  train_freq: 1
+  gradient_steps: 1
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[400, 300])"
+
+HalfCheetahNoVel-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahNoPos-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahFlicker-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahNoise-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahMissing-v5:
+  <<: *mujoco-defaults
+
+Hopper-v5:
+  <<: *mujoco-defaults
+
+HopperNoVel-v5:
+  <<: *mujoco-defaults
+
+HopperNoPos-v5:
+  <<: *mujoco-defaults
+
+HopperFlicker-v5:
+  <<: *mujoco-defaults
+
+HopperNoise-v5:
+  <<: *mujoco-defaults
+
+HopperMissing-v5:
+  <<: *mujoco-defaults
+
+Walker2d-v5:
+  <<: *mujoco-defaults
+
+Walker2dNoVel-v5:
+  <<: *mujoco-defaults
+
+Walker2dNoPos-v5:
+  <<: *mujoco-defaults
+
+Walker2dFlicker-v5:
+  <<: *mujoco-defaults
+
+Walker2dNoise-v5:
+  <<: *mujoco-defaults
+
+Walker2dMissing-v5:
+  <<: *mujoco-defaults
+
+Ant-v5:
+  <<: *mujoco-defaults
+
+AntNoVel-v5:
+  <<: *mujoco-defaults
+
+AntNoPos-v5:
+  <<: *mujoco-defaults
+
+AntFlicker-v5:
+  <<: *mujoco-defaults
+
+AntNoise-v5:
+  <<: *mujoco-defaults
+
+AntMissing-v5:
+  <<: *mujoco-defaults
+
+# === Pendulum ===
+Pendulum-v1: &pendulum-defaults
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  gamma: 0.98
+  buffer_size: 200000
+  learning_starts: 10000
+  noise_type: 'normal'
+  noise_std: 0.1
+  gradient_steps: 1
+  train_freq: 1
+  learning_rate: !!float 1e-3
+  policy_kwargs: "dict(net_arch=[400, 300])"
+
+PendulumNoPos-v1:
+  <<: *pendulum-defaults
+
+PendulumFlicker-v1:
+  <<: *pendulum-defaults
+
+PendulumNoise-v1:
+  <<: *pendulum-defaults
+
+PendulumMissing-v1:
+  <<: *pendulum-defaults
+
+# The RL Zoo's id (velocity zeroed rather than dropped): 30000 steps instead of 20000
+PendulumNoVel-v1:
+  <<: *pendulum-defaults
+  n_timesteps: 30000

@@ -1,0 +1,125 @@
+# TD3 on HistoryWrapper observations (the last 15 observations and actions, concatenated): the frame-stack
+# baseline, run as `--algo td3_history`. Same settings as td3.yml otherwise.
+
+# Used for envs that are not listed below
+default: &mujoco-defaults
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  learning_starts: 10000
+  noise_type: 'normal'
+  noise_std: 0.1
+  train_freq: 1
+  gradient_steps: 1
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[400, 300])"
+  env_wrapper:
+    - rl_zoo3.wrappers.HistoryWrapper:
+        horizon: 15
+
+# === MuJoCo ===
+HalfCheetah-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahNoVel-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahNoPos-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahFlicker-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahNoise-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahMissing-v5:
+  <<: *mujoco-defaults
+
+Hopper-v5:
+  <<: *mujoco-defaults
+
+HopperNoVel-v5:
+  <<: *mujoco-defaults
+
+HopperNoPos-v5:
+  <<: *mujoco-defaults
+
+HopperFlicker-v5:
+  <<: *mujoco-defaults
+
+HopperNoise-v5:
+  <<: *mujoco-defaults
+
+HopperMissing-v5:
+  <<: *mujoco-defaults
+
+Walker2d-v5:
+  <<: *mujoco-defaults
+
+Walker2dNoVel-v5:
+  <<: *mujoco-defaults
+
+Walker2dNoPos-v5:
+  <<: *mujoco-defaults
+
+Walker2dFlicker-v5:
+  <<: *mujoco-defaults
+
+Walker2dNoise-v5:
+  <<: *mujoco-defaults
+
+Walker2dMissing-v5:
+  <<: *mujoco-defaults
+
+Ant-v5:
+  <<: *mujoco-defaults
+
+AntNoVel-v5:
+  <<: *mujoco-defaults
+
+AntNoPos-v5:
+  <<: *mujoco-defaults
+
+AntFlicker-v5:
+  <<: *mujoco-defaults
+
+AntNoise-v5:
+  <<: *mujoco-defaults
+
+AntMissing-v5:
+  <<: *mujoco-defaults
+
+# === Pendulum ===
+Pendulum-v1: &pendulum-defaults
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  gamma: 0.98
+  buffer_size: 200000
+  learning_starts: 10000
+  noise_type: 'normal'
+  noise_std: 0.1
+  gradient_steps: 1
+  train_freq: 1
+  learning_rate: !!float 1e-3
+  policy_kwargs: "dict(net_arch=[400, 300])"
+  env_wrapper:
+    - rl_zoo3.wrappers.HistoryWrapper:
+        horizon: 15
+
+PendulumNoPos-v1:
+  <<: *pendulum-defaults
+
+PendulumFlicker-v1:
+  <<: *pendulum-defaults
+
+PendulumNoise-v1:
+  <<: *pendulum-defaults
+
+PendulumMissing-v1:
+  <<: *pendulum-defaults
+
+# The RL Zoo's id (velocity zeroed rather than dropped): 30000 steps instead of 20000
+PendulumNoVel-v1:
+  <<: *pendulum-defaults
+  n_timesteps: 30000

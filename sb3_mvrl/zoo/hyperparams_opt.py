@@ -1,0 +1,74 @@
+"""Optuna sampler of MVRL hyperparameters for the RL Zoo's ``-optimize``."""
+
+import inspect
+import os
+import socket
+from typing import Any
+
+import optuna
+
+from sb3_mvrl.mvrl import MVRL
+
+# Same names and sizes as the RL Zoo's off-policy samplers, so studies of MVRL and TD3 read alike
+NET_ARCH: dict[str, list[int]] = {"small": [64, 64], "medium": [256, 256], "big": [400, 300]}
+
+
+def worker_name() -> str:
+    """
+    :return: ``host:pid`` of this process, recorded on each trial so that the trials of a study shared by
+        several workers (or machines) can be told apart
+    """
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Turn the values an Optuna trial holds into MVRL keyword arguments.
+
+    Used on freshly sampled values and, by the RL Zoo's ``--trial-id``, on the params of a stored trial.
+
+    :param sampled_params: the trial's params (``one_minus_gamma``, ``batch_size_pow``, ``net_arch`` name, ...)
+    :return: keyword arguments for ``MVRL``
+    """
+    hyperparams = dict(sampled_params)
+    hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
+    hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
+    hyperparams["policy_kwargs"] = {
+        "net_arch": NET_ARCH[hyperparams.pop("net_arch")],
+        "history_hidden_size": hyperparams.pop("history_hidden_size"),
+    }
+    return hyperparams
+
+
+def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Sampler for MVRL hyperparams, with the signature of the RL Zoo's samplers.
+
+    The sampled ``policy_kwargs`` replace those of the hyperparameter file, as for the RL Zoo's own algorithms.
+    ``cluster_sample_ratio`` is sampled only when this version of ``MVRL`` takes it.
+
+    :param trial: the Optuna trial
+    :param n_actions: size of the action space (unused: MVRL builds its own exploration noise)
+    :param n_envs: number of envs (unused)
+    :param additional_args: RL Zoo extras (HER settings, unused)
+    :return: keyword arguments for ``MVRL``
+    """
+    sampled: dict[str, Any] = {
+        "history_length": trial.suggest_categorical("history_length", [5, 10, 15, 20, 30]),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-5, 2e-3, log=True),
+        # From 2**6=64 to 2**9=512
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 6, 9),
+        "tau": trial.suggest_float("tau", 0.001, 0.08, log=True),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True),
+        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCH)),
+        "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
+        # Weight of the future head's auxiliary loss
+        "future_coef": trial.suggest_float("future_coef", 0.01, 10.0, log=True),
+    }
+    if "cluster_sample_ratio" in inspect.signature(MVRL).parameters:
+        sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.0, 1.0)
+
+    trial.set_user_attr("gamma", 1 - sampled["one_minus_gamma"])
+    trial.set_user_attr("batch_size", 2 ** sampled["batch_size_pow"])
+    trial.set_user_attr("worker", worker_name())
+    return convert_mvrl_params(sampled)

@@ -1,0 +1,328 @@
+"""RL Zoo integration: the scripts as a user runs them, the hyperparameter files and the Optuna sampler."""
+
+import argparse
+import importlib.util
+import inspect
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import optuna
+import pytest
+import yaml
+from stable_baselines3 import TD3
+
+from sb3_mvrl import MVRL
+from sb3_mvrl.envs import BASE_ENV_IDS, POMDP_ENV_IDS
+
+ROOT = Path(__file__).resolve().parents[1]
+HYPERPARAMS = ROOT / "hyperparams"
+FILES = ("mvrl", "td3", "sac", "td3_history")
+SUITE = {*POMDP_ENV_IDS, *BASE_ENV_IDS, "PendulumNoVel-v1"}
+# A task registered by sb3_mvrl, with 50-step episodes so that evaluations are short
+ENV_ID = "PendulumNoPos-v1"
+TINY = ["--env-kwargs", "max_episode_steps:50", "--num-threads", "1", "-n", "150", "--eval-freq", "50", "--eval-episodes", "2"]
+TINY_PARAMS = ["learning_starts:100", "buffer_size:1000", "batch_size:32"]
+POLICY_KWARGS = {
+    "mvrl": ["history_length:4", "policy_kwargs:dict(net_arch=[32, 32], history_hidden_size=16)"],
+    "td3_history": ["policy_kwargs:dict(net_arch=[32, 32])"],
+}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _rl_zoo_imported_here() -> Iterator[None]:
+    """
+    The RL Zoo (imported by sb3_mvrl.zoo) is imported inside this module's tests only, and gymnasium's
+    TimeLimit, which it replaces on import (rl_zoo3.gym_patches), is put back afterwards for other modules.
+    """
+    modules = [gym.wrappers, gym.envs.registration, getattr(gym.wrappers, "common", None)]
+    saved = [(module, module.TimeLimit) for module in modules if module is not None and hasattr(module, "TimeLimit")]
+    yield
+    for module, time_limit in saved:
+        module.TimeLimit = time_limit
+
+
+def run(*args: str, timeout: float = 180) -> str:
+    """Run ``python ARGS`` from the repository root, as a user would, and return its output."""
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    result = subprocess.run(
+        [sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout, check=False
+    )
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, f"python {' '.join(args)} failed:\n{output[-4000:]}"
+    return output
+
+
+def train_command(entry: list[str], algo: str, seed: int, log_folder: Path) -> list[str]:
+    return [
+        *entry,
+        *("--algo", algo, "--env", ENV_ID, "--seed", str(seed), "-f", str(log_folder), *TINY),
+        *("-params", *TINY_PARAMS, *POLICY_KWARGS[algo]),
+    ]
+
+
+@pytest.fixture(scope="module")
+def zoo_logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two runs of mvrl (``python train.py``) and two of td3_history (``python -m sb3_mvrl.zoo train``)."""
+    log_folder = tmp_path_factory.mktemp("logs")
+    entries = {"mvrl": ["train.py"], "td3_history": ["-m", "sb3_mvrl.zoo", "train"]}
+    for seed in (1, 2):
+        # One process per algorithm at a time: runs of the same algorithm would race for the run id
+        processes = {
+            algo: subprocess.Popen(
+                [sys.executable, *train_command(entry, algo, seed, log_folder)],
+                cwd=ROOT,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+            for algo, entry in entries.items()
+        }
+        for algo, process in processes.items():
+            output, _ = process.communicate(timeout=180)
+            assert process.returncode == 0, f"training {algo} failed:\n{output[-4000:]}"
+            assert f"Loading hyperparameters from: {HYPERPARAMS / f'{algo}.yml'}" in output
+    return log_folder
+
+
+def test_train_writes_loadable_models(zoo_logs: Path):
+    for run_id in (1, 2):
+        run_folder = zoo_logs / "mvrl" / f"{ENV_ID}_{run_id}"
+        model = MVRL.load(run_folder / f"{ENV_ID}.zip")
+        assert model.history_length == 4 and model.policy_kwargs["history_hidden_size"] == 16
+        assert (run_folder / "evaluations.npz").is_file()
+        with open(run_folder / ENV_ID / "args.yml") as file:
+            args = dict(yaml.load(file, Loader=yaml.UnsafeLoader))
+        # The default hyperparameter file is recorded as if it had been passed
+        assert args["conf_file"] == str(HYPERPARAMS / "mvrl.yml")
+
+    baseline = TD3.load(zoo_logs / "td3_history" / f"{ENV_ID}_1" / f"{ENV_ID}.zip")
+    # PendulumNoPos-v1 observes the angular velocity only: 15 observations and 15 actions
+    assert baseline.observation_space.shape == (30,)
+
+
+# rl_zoo3.enjoy imports requests, which rl-zoo3 does not declare as a dependency
+@pytest.mark.skipif(importlib.util.find_spec("requests") is None, reason="rl_zoo3.enjoy needs requests")
+def test_enjoy_runs_trained_agent(zoo_logs: Path):
+    output = run(
+        "enjoy.py", "--algo", "mvrl", "--env", ENV_ID, "-f", str(zoo_logs), "--exp-id", "1", "-n", "120", "--no-render"
+    )
+    # The 50-step episodes of training (env_kwargs in args.yml) are used again
+    assert "2 Episodes" in output and "Mean episode length: 50.00" in output
+
+
+def test_enjoy_loads_without_replay_buffer(zoo_logs: Path):
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_mvrl.zoo import loading_for_inference
+
+    path = zoo_logs / "mvrl" / f"{ENV_ID}_1" / f"{ENV_ID}.zip"
+    with loading_for_inference():
+        model = ALGOS["mvrl"].load(path)
+        assert ALGOS["mvrl"].__name__ == "MVRL"
+    assert model.replay_buffer.buffer_size == 1
+    assert ALGOS["mvrl"] is MVRL and ALGOS["td3_history"] is TD3
+
+
+@pytest.mark.skipif(importlib.util.find_spec("seaborn") is None, reason="needs rl_zoo3[plots]")
+def test_plots(zoo_logs: Path, tmp_path: Path):
+    results = tmp_path / "results"
+    output = run(
+        *("-m", "sb3_mvrl.zoo", "plot", "all_plots", "-a", "mvrl", "td3_history", "-e", ENV_ID),
+        *("-f", str(zoo_logs), "-o", str(results), "--no-display"),
+    )
+    assert f"|{ENV_ID}|" in output.replace(" ", "")
+    figures = tmp_path / "figures"
+    rliable = ["--rliable", "--versus", "--iqm"] if importlib.util.find_spec("rliable") else []
+    run("-m", "sb3_mvrl.zoo", "plot_from_file", "-i", f"{results}.pkl", *rliable, "--save-figures", str(figures))
+    saved = sorted(path.name for path in figures.iterdir())
+    assert saved[0] == f"01_Results_{ENV_ID}.png" and saved[-1].endswith("Sensitivity_plot.png")
+    if rliable:
+        assert any("Rliable_metrics" in name for name in saved) and any("Probability_of_Improvement" in name for name in saved)
+
+    run(
+        *("-m", "sb3_mvrl.zoo", "plot", "plot_train", "-a", "mvrl", "-e", ENV_ID, "-f", str(zoo_logs), "-w", "2"),
+        "--save-figures",
+        str(tmp_path),
+    )
+    assert (tmp_path / "01_Training_Episodic_Reward.png").is_file()
+
+
+def test_optimize_workers_share_journal_study(tmp_path: Path):
+    storage = tmp_path / "optuna" / "study.log"
+    n_trials = 2
+    command = [
+        *("train.py", "--algo", "mvrl", "--env", "Pendulum-v1", "-optimize", "--storage", str(storage)),
+        *("--study-name", "shared", "--n-trials", str(n_trials), "--sampler", "random", "--pruner", "none"),
+        *("-n", "150", "--n-evaluations", "1", "--eval-episodes", "1", "--env-kwargs", "max_episode_steps:50"),
+        *("--num-threads", "1", "--no-optim-plots", "-f", str(tmp_path / "logs"), "-params", "learning_starts:140"),
+    ]
+    workers = [
+        subprocess.Popen(
+            [sys.executable, *command, "--seed", str(seed)],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for seed in (1, 2)
+    ]
+    for worker in workers:
+        output, _ = worker.communicate(timeout=300)
+        assert worker.returncode == 0, output[-4000:]
+
+    study = optuna.load_study(
+        study_name="shared",
+        storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage))),
+    )
+    assert len(study.trials) == 2 * n_trials
+    assert all(trial.state == optuna.trial.TrialState.COMPLETE for trial in study.trials)
+    # Each trial records the process that ran it
+    pids = sorted(int(trial.user_attrs["worker"].rsplit(":", 1)[1]) for trial in study.trials)
+    assert pids == sorted(worker.pid for worker in workers for _ in range(n_trials))
+
+
+def test_sampler_builds_mvrl(monkeypatch: pytest.MonkeyPatch):
+    from rl_zoo3 import hyperparams_opt
+
+    import sb3_mvrl.zoo.hyperparams_opt
+    from sb3_mvrl.zoo import convert_mvrl_params, sample_mvrl_params
+
+    assert hyperparams_opt.HYPERPARAMS_SAMPLER["mvrl"] is sample_mvrl_params
+    assert hyperparams_opt.HYPERPARAMS_CONVERTER["mvrl"] is convert_mvrl_params
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(3):
+        trial = study.ask()
+        params = sample_mvrl_params(trial, 1, 1, {})
+        # --trial-id converts the stored params back into the same keyword arguments
+        assert convert_mvrl_params(trial.params) == params
+        model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
+        assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
+        assert "cluster_sample_ratio" not in inspect.signature(MVRL).parameters or "cluster_sample_ratio" in trial.params
+
+    def with_clustering(policy, env, cluster_sample_ratio: float = 0.5):
+        raise NotImplementedError
+
+    monkeypatch.setattr(sb3_mvrl.zoo.hyperparams_opt, "MVRL", with_clustering)
+    trial = study.ask()
+    assert 0.0 <= sample_mvrl_params(trial, 1, 1, {})["cluster_sample_ratio"] <= 1.0
+
+
+def test_register_is_idempotent():
+    from rl_zoo3 import hyperparams_opt
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_mvrl.zoo import register
+
+    patched_init = ExperimentManager.__init__
+    register()
+    register()
+    assert ExperimentManager.__init__ is patched_init
+    assert not hasattr(patched_init.__wrapped__, "_sb3_mvrl_patched")
+    assert ALGOS["mvrl"] is MVRL and hyperparams_opt.HYPERPARAMS_SAMPLER["td3_history"] is hyperparams_opt.sample_td3_params
+
+
+def test_default_config(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
+    from sb3_mvrl.zoo import HYPERPARAMS_ENV_VAR, default_config, hyperparams_folder
+
+    assert hyperparams_folder() == HYPERPARAMS
+    assert default_config("mvrl", "HalfCheetahNoVel-v5") == HYPERPARAMS / "mvrl.yml"
+    assert default_config("td3", "HopperFlicker-v5") == HYPERPARAMS / "td3.yml"
+    # Only ours know mvrl; for other tasks, td3 and sac keep the RL Zoo's tuned files
+    assert default_config("mvrl", "LunarLanderContinuous-v3") == HYPERPARAMS / "mvrl.yml"
+    assert default_config("td3", "LunarLanderContinuous-v3") is None
+    assert default_config("ppo", "CartPole-v1") is None
+
+    monkeypatch.setenv(HYPERPARAMS_ENV_VAR, str(tmp_path))
+    with pytest.raises(FileNotFoundError, match=HYPERPARAMS_ENV_VAR):
+        default_config("mvrl", ENV_ID)
+    with pytest.warns(UserWarning, match="RL Zoo's"):
+        assert default_config("td3", ENV_ID) is None
+    (tmp_path / "mvrl.yml").write_text("default: {}\n")
+    assert default_config("mvrl", ENV_ID) == (tmp_path / "mvrl.yml").resolve()
+
+
+def test_cli_usage(capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch):
+    # main() hands the options to the RL Zoo's scripts through sys.argv
+    monkeypatch.setattr(sys, "argv", ["zoo"])
+    import sb3_mvrl.zoo
+
+    with pytest.raises(SystemExit) as exit_info:
+        sb3_mvrl.zoo.main([])
+    assert exit_info.value.code == 2 and "record_video" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="unknown command 'plots'"):
+        sb3_mvrl.zoo.main(["plots"])
+    with pytest.raises(SystemExit, match="unknown plot"):
+        sb3_mvrl.zoo.main(["plot", "bars"])
+
+
+def load(name: str) -> dict:
+    with open(HYPERPARAMS / f"{name}.yml") as file:
+        return yaml.safe_load(file)
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_files_cover_the_suite(name: str):
+    assert set(load(name)) - {"default"} == SUITE
+
+
+def test_mvrl_budget_matches_td3():
+    mvrl, td3, history = load("mvrl"), load("td3"), load("td3_history")
+    for env_id in SUITE:
+        assert mvrl[env_id]["n_timesteps"] == td3[env_id]["n_timesteps"] == history[env_id]["n_timesteps"]
+        assert mvrl[env_id]["learning_starts"] == td3[env_id]["learning_starts"] == 10_000
+        assert history[env_id]["env_wrapper"] == [{"rl_zoo3.wrappers.HistoryWrapper": {"horizon": 15}}]
+        if env_id != "PendulumNoVel-v1":
+            assert mvrl[env_id]["policy_kwargs"] == td3[env_id]["policy_kwargs"] == "dict(net_arch=[400, 300])"
+            assert (mvrl[env_id]["noise_type"], mvrl[env_id]["noise_std"]) == (
+                td3[env_id]["noise_type"],
+                td3[env_id]["noise_std"],
+            )
+    assert td3["HalfCheetahNoVel-v5"]["learning_rate"] == 1e-3 and "learning_rate" not in mvrl["HalfCheetahNoVel-v5"]
+    assert td3["PendulumNoVel-v1"]["n_timesteps"] == 30_000 and td3["Pendulum-v1"]["gamma"] == 0.98
+    assert mvrl["PendulumNoVel-v1"] == {
+        "n_timesteps": 30_000,
+        "policy": "MlpMultiViewPolicy",
+        "gamma": 0.98,
+        "buffer_size": 200_000,
+        "learning_starts": 10_000,
+    }
+
+
+# Every entry, plus each file's "default" on a task that the file does not list
+ENTRIES = [(name, env_id) for name in FILES for env_id in sorted(SUITE)] + [
+    (name, "MountainCarContinuous-v0") for name in FILES if "default" in load(name)
+]
+
+
+@pytest.mark.parametrize(("algo", "env_id"), ENTRIES, ids=[f"{algo}-{env_id}" for algo, env_id in ENTRIES])
+def test_entry_builds(algo: str, env_id: str, tmp_path: Path):
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.utils import ALGOS
+
+    import sb3_mvrl.zoo  # noqa: F401  (our files become the default)
+
+    # The experiment manager of `train.py`, without --conf-file (our files are the default) and with a small buffer
+    manager = ExperimentManager(
+        argparse.Namespace(),
+        algo,
+        env_id,
+        str(tmp_path),
+        n_timesteps=1,
+        eval_freq=-1,
+        hyperparams={"buffer_size": 10},
+        verbose=0,
+    )
+    assert manager.config == str(HYPERPARAMS / f"{algo}.yml")
+    model, _ = manager.setup_experiment()
+    assert isinstance(model, ALGOS[algo])
+    model.learn(1)
+    observation = model.get_env().reset()
+    action, _ = model.predict(observation, episode_start=np.ones(1, dtype=bool), deterministic=True)
+    assert action.shape == (1, *model.action_space.shape)
+    model.get_env().close()
