@@ -11,6 +11,7 @@ skipped, so the script can be stopped and started again.
 
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -37,11 +38,13 @@ def run(variant: str, seed: int, steps: int, eval_freq: int) -> dict[str, Any]:
     env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=seed)
     # Evaluation episodes use their own seeds, never the training env's
     eval_env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=10_000 + seed)
-    eval_callback = EvalCallback(eval_env, eval_freq=eval_freq, n_eval_episodes=10, deterministic=True, verbose=0)
     kwargs: dict[str, Any] = {"gamma": 0.98, "learning_starts": 10_000, **VARIANTS[variant]}
     model = MVRL("MlpMultiViewPolicy", env, seed=seed, **kwargs)
     start = time.time()
-    model.learn(steps, callback=eval_callback)
+    with tempfile.TemporaryDirectory() as log_path:
+        # EvalCallback keeps its results only when it has a log path
+        eval_callback = EvalCallback(eval_env, eval_freq=eval_freq, n_eval_episodes=10, log_path=log_path, verbose=1)
+        model.learn(steps, callback=eval_callback)
     returns = [float(np.mean(r)) for r in eval_callback.evaluations_results]
     return {
         "variant": variant,

@@ -42,6 +42,11 @@ class MultiViewReplayBuffer(ReplayBuffer):
     in the same env column; steps of an earlier episode and slots that the circular buffer has already
     overwritten are masked. Memory per transition therefore does not grow with ``history_length``.
 
+    It also keeps a cluster label per transition (-1 until a clustering labels it, see :meth:`set_labels`).
+    Once labels exist, a share ``cluster_sample_ratio`` of each batch is drawn evenly across the non-empty
+    clusters (a cluster smaller than its share is drawn with replacement) and the rest uniformly; transitions
+    added since the last clustering are unlabelled and only reach batches through the uniform part.
+
     :param buffer_size: Max number of element in the buffer
     :param observation_space: Observation space
     :param action_space: Action space
@@ -53,6 +58,7 @@ class MultiViewReplayBuffer(ReplayBuffer):
         the task as infinite horizon task (truncated transitions bootstrap). Windows end at the episode
         boundary either way.
     :param history_length: Number of past (observation, action) pairs in a window
+    :param cluster_sample_ratio: Share of each batch drawn evenly across clusters once labels exist (0: uniform)
     """
 
     def __init__(
@@ -65,6 +71,7 @@ class MultiViewReplayBuffer(ReplayBuffer):
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
         history_length: int = 15,
+        cluster_sample_ratio: float = 0.0,
     ):
         if optimize_memory_usage:
             raise ValueError(
@@ -74,6 +81,8 @@ class MultiViewReplayBuffer(ReplayBuffer):
             )
         if history_length < 1:
             raise ValueError(f"history_length must be at least 1, got {history_length}.")
+        if not 0.0 <= cluster_sample_ratio <= 1.0:
+            raise ValueError(f"cluster_sample_ratio must be in [0, 1], got {cluster_sample_ratio}.")
         super().__init__(
             buffer_size,
             observation_space,
@@ -87,6 +96,10 @@ class MultiViewReplayBuffer(ReplayBuffer):
         # Steps of the same episode before each stored transition: enough to rebuild every window
         self.episode_steps = np.zeros((self.buffer_size, self.n_envs), dtype=np.int32)
         self._current_episode_steps = np.zeros(self.n_envs, dtype=np.int32)
+        self.cluster_sample_ratio = cluster_sample_ratio
+        self.labels = np.full((self.buffer_size, self.n_envs), -1, dtype=np.int16)
+        # Flat indices (slot * n_envs + env) of each cluster's members, as labelled; overwritten ones are pruned lazily
+        self._cluster_members: list[np.ndarray] = []
 
     def reset(self) -> None:
         super().reset()
@@ -107,6 +120,7 @@ class MultiViewReplayBuffer(ReplayBuffer):
         infos: list[dict[str, Any]],
     ) -> None:
         self.episode_steps[self.pos] = self._current_episode_steps
+        self.labels[self.pos] = -1
         super().add(obs, next_obs, action, reward, done, infos)
         # ``done`` covers terminations and truncations: the next step of that env starts a new episode
         done = np.asarray(done, dtype=bool).reshape(self.n_envs)
@@ -168,14 +182,81 @@ class MultiViewReplayBuffer(ReplayBuffer):
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
         return self.get_samples(batch_inds, env_indices, env)
 
+    def stored_transitions(self) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Slots and env columns of every stored transition, slot-major (the order :meth:`set_labels` expects).
+
+        :return: ``(batch_inds, env_indices)``, each of shape (size * n_envs,)
+        """
+        flat = np.arange(self.size() * self.n_envs)
+        return flat // self.n_envs, flat % self.n_envs
+
+    def set_labels(self, labels: np.ndarray) -> None:
+        """
+        Label every stored transition with its cluster.
+
+        :param labels: non-negative cluster indices, one per transition of :meth:`stored_transitions`, in that order
+        """
+        labels = np.asarray(labels).reshape(-1)
+        n_stored = self.size() * self.n_envs
+        if labels.shape[0] != n_stored or (labels.size and labels.min() < 0):
+            raise ValueError(f"Expected {n_stored} non-negative labels (one per stored transition), got {labels.shape[0]}.")
+        flat_labels = self.labels.reshape(-1)
+        flat_labels[:] = -1
+        flat_labels[:n_stored] = labels
+        n_clusters = int(labels.max()) + 1 if labels.size else 0
+        self._cluster_members = [np.flatnonzero(flat_labels == cluster) for cluster in range(n_clusters)]
+
+    def _valid_members(self, cluster: int) -> np.ndarray:
+        members = self._cluster_members[cluster]
+        return members[self.labels.reshape(-1)[members] == cluster]
+
+    def sample_per_cluster(self, n_samples: int) -> np.ndarray:
+        """
+        Flat indices (slot * n_envs + env) of ``n_samples`` labelled transitions, the same number from every
+        non-empty cluster (the remainder goes to randomly chosen clusters).
+
+        :param n_samples: number of transitions
+        :return: the flat indices; fewer than ``n_samples`` (none) only when no labelled transition is left
+        """
+        flat_labels = self.labels.reshape(-1)
+        while True:
+            clusters = [c for c, members in enumerate(self._cluster_members) if len(members) > 0]
+            if not clusters or n_samples <= 0:
+                return np.zeros(0, dtype=np.int64)
+            shares = np.full(len(clusters), n_samples // len(clusters))
+            shares[np.random.choice(len(clusters), n_samples % len(clusters), replace=False)] += 1
+            drawn = [self._draw(cluster, int(share)) for cluster, share in zip(clusters, shares, strict=True)]
+            stale = [c for c, picks in zip(clusters, drawn, strict=True) if (flat_labels[picks] != c).any()]
+            if not stale:
+                return np.concatenate(drawn)
+            # Members overwritten since the clustering are pruned only when one of them is drawn; then redraw
+            for cluster in stale:
+                self._cluster_members[cluster] = self._valid_members(cluster)
+
+    def _draw(self, cluster: int, share: int) -> np.ndarray:
+        members = self._cluster_members[cluster]
+        if len(members) < share:
+            return members[np.random.randint(0, len(members), size=share)]
+        # Without replacement; rejection of repeats is cheap since share << len(members) in practice
+        picks = np.unique(np.random.randint(0, len(members), size=share))
+        while len(picks) < share:
+            picks = np.unique(np.concatenate([picks, np.random.randint(0, len(members), size=share - len(picks))]))
+        return members[np.random.permutation(picks)]
+
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> MultiViewReplayBufferSamples:  # type: ignore[override]
         """
-        Sample a batch of transitions uniformly, with their history windows.
+        Sample a batch of transitions with their history windows: ``cluster_sample_ratio`` of it evenly across
+        clusters once labels exist, the rest uniformly.
 
         :param batch_size: number of transitions
         :param env: VecNormalize wrapper to normalize observations and rewards, if any
         :return: the samples
         """
+        n_cluster = int(round(self.cluster_sample_ratio * batch_size)) if self._cluster_members else 0
+        flat = self.sample_per_cluster(n_cluster)
+        n_uniform = batch_size - len(flat)
         upper_bound = self.buffer_size if self.full else self.pos
-        batch_inds = np.random.randint(0, upper_bound, size=batch_size)
-        return self._get_samples(batch_inds, env=env)
+        batch_inds = np.concatenate([flat // self.n_envs, np.random.randint(0, upper_bound, size=n_uniform)])
+        env_indices = np.concatenate([flat % self.n_envs, np.random.randint(0, self.n_envs, size=n_uniform)])
+        return self.get_samples(batch_inds, env_indices, env)

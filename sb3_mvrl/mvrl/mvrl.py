@@ -1,5 +1,6 @@
 """MVRL: TD3 on multi-view (history, present, future) features, with a history replay buffer."""
 
+import time
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -14,6 +15,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_mvrl.common.buffers import MultiViewReplayBuffer
+from sb3_mvrl.common.clustering import MultiViewKMeans
 from sb3_mvrl.common.history import HistoryState, push_history, reset_history
 from sb3_mvrl.mvrl.policies import MlpMultiViewPolicy, MultiViewActor, MultiViewCritic, MultiViewPolicy, check_spaces
 
@@ -33,6 +35,16 @@ class MVRL(OffPolicyAlgorithm):
     Defaults follow the paper where they make sense: ``history_length=15``, ``tau=0.02``, target policy noise
     0.2 clipped at 0.5, policy delay 2, learning rate 3e-4, batch size 256, and Gaussian exploration noise of
     standard deviation ``exploration_noise=0.1`` when no ``action_noise`` is given.
+
+    Every ``cluster_freq`` steps the stored transitions are clustered by multi-view k-means over their three
+    view embeddings (history encoding, present encoding with the action, future embedding), and from then
+    on a share ``cluster_sample_ratio`` of every batch is drawn evenly across the clusters, the rest
+    uniformly. The paper instead copies up to N / (2k) transitions per cluster into a second buffer and
+    samples whole batches from it on a fraction i / (2i + 16) of the updates (i = min(t // 1e5, 5)): about
+    6% of the updates at 100k steps, 19% after 500k, 15% on average up to 1M. Mixing the cluster-balanced
+    share into every batch gives the same expected share (``cluster_sample_ratio=0.15``) without storing any
+    transition twice and with a steadier mix from update to update. ``batch_size_growth=True`` adds the
+    paper's batch growth: ``batch_size * (k + 8) / 8`` after k clusterings, capped at 4 * ``batch_size``.
 
     :param policy: The policy model to use (``"MlpMultiViewPolicy"`` or a ``MultiViewPolicy`` subclass)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -55,6 +67,11 @@ class MVRL(OffPolicyAlgorithm):
     :param target_policy_noise: Standard deviation of Gaussian noise added to target policy (smoothing noise)
     :param target_noise_clip: Limit for absolute value of target policy smoothing noise
     :param future_coef: weight of the future head's auxiliary loss
+    :param n_clusters: number of clusters of the multi-view clustering
+    :param cluster_freq: environment steps between two clusterings of the replay buffer
+    :param cluster_sample_ratio: share of each batch drawn evenly across clusters (0 turns clustering off)
+    :param batch_size_growth: grow the batch size after each clustering, as in the paper
+    :param clustering_kwargs: keyword arguments for ``MultiViewKMeans`` (``n_init``, ``max_fit_samples``, ...)
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation (``net_arch``,
@@ -95,6 +112,11 @@ class MVRL(OffPolicyAlgorithm):
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
         future_coef: float = 1.0,
+        n_clusters: int = 3,
+        cluster_freq: int = 100_000,
+        cluster_sample_ratio: float = 0.15,
+        batch_size_growth: bool = False,
+        clustering_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -117,6 +139,10 @@ class MVRL(OffPolicyAlgorithm):
                 f"MVRL needs a replay buffer that rebuilds history windows, got {replay_buffer_class}. "
                 "Pass replay_buffer_class=None or a subclass of sb3_mvrl.MultiViewReplayBuffer."
             )
+        if not 0.0 <= cluster_sample_ratio <= 1.0:
+            raise ValueError(f"cluster_sample_ratio must be in [0, 1] (0 turns clustering off), got {cluster_sample_ratio}.")
+        if n_clusters < 1 or cluster_freq < 1:
+            raise ValueError(f"n_clusters and cluster_freq must be positive, got {n_clusters} and {cluster_freq}.")
         policy_kwargs = dict(policy_kwargs or {})
         if policy_kwargs.setdefault("history_length", history_length) != history_length:
             raise ValueError(
@@ -125,6 +151,7 @@ class MVRL(OffPolicyAlgorithm):
             )
         replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
         replay_buffer_kwargs["history_length"] = history_length
+        replay_buffer_kwargs["cluster_sample_ratio"] = cluster_sample_ratio
         super().__init__(
             policy,
             env,
@@ -157,6 +184,12 @@ class MVRL(OffPolicyAlgorithm):
         self.target_noise_clip = target_noise_clip
         self.target_policy_noise = target_policy_noise
         self.future_coef = future_coef
+        self.n_clusters = n_clusters
+        self.cluster_freq = cluster_freq
+        self.cluster_sample_ratio = cluster_sample_ratio
+        self.batch_size_growth = batch_size_growth
+        self.clustering_kwargs = clustering_kwargs or {}
+        self._n_clusterings = 0
         # Per-env windows of the training rollouts (kept apart from the states that predict() hands out)
         self._history: HistoryState | None = None
 
@@ -226,7 +259,84 @@ class MVRL(OffPolicyAlgorithm):
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._history = reset_history(self._history, dones)
 
+    def _on_step(self) -> None:
+        if self.cluster_sample_ratio > 0 and self.num_timesteps >= (self._n_clusterings + 1) * self.cluster_freq:
+            self.cluster_replay_buffer()
+
+    @th.no_grad()
+    def clustering_views(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> list[th.Tensor]:
+        """
+        The three view embeddings of stored transitions, by the critic's encoder: history encoding, present
+        encoding with the action, future embedding. A view switched off in the policy is replaced by its raw
+        input (no history view: none; no present view: the observation; no future view: next observation and
+        reward).
+
+        :param batch_inds: buffer slots
+        :param env_indices: env columns
+        :return: one (batch, dim) tensor per view
+        """
+        self.policy.set_training_mode(False)
+        data = self.replay_buffer.get_samples(batch_inds, env_indices, env=self._vec_normalize_env)
+        extractor = self.critic.features_extractor
+        embeddings = extractor.encode_views(
+            data.observations, data.history_observations, data.history_actions, data.history_mask
+        )
+        views = [embeddings["history"]] if "history" in embeddings else []
+        views.append(th.cat([embeddings.get("present", data.observations), data.actions], dim=1))
+        views.append(embeddings["future"] if "future" in embeddings else th.cat([data.next_observations, data.rewards], dim=1))
+        return views
+
+    def cluster_replay_buffer(self, chunk_size: int = 8192) -> None:
+        """
+        Cluster every stored transition by multi-view k-means of its view embeddings, label the buffer and log
+        ``cluster/*``: fitted on a sample of the transitions, then every transition is labelled in chunks.
+
+        :param chunk_size: transitions embedded at a time
+        """
+        start = time.perf_counter()
+        batch_inds, env_indices = self.replay_buffer.stored_transitions()
+        kmeans = MultiViewKMeans(
+            **{
+                "n_clusters": self.n_clusters,
+                "device": self.device,
+                "seed": int(np.random.randint(2**31)),
+                **self.clustering_kwargs,
+            }
+        )
+        max_fit = kmeans.max_fit_samples or len(batch_inds)
+        fit_rows = np.random.choice(len(batch_inds), min(max_fit, len(batch_inds)), replace=False)
+        fit_views = [
+            th.cat(parts)
+            for parts in zip(
+                *(
+                    self.clustering_views(batch_inds[rows], env_indices[rows])
+                    for rows in np.array_split(fit_rows, -(-len(fit_rows) // chunk_size))
+                ),
+                strict=True,
+            )
+        ]
+        kmeans.fit(fit_views)
+        labels = np.concatenate(
+            [
+                kmeans.predict(self.clustering_views(batch_inds[i : i + chunk_size], env_indices[i : i + chunk_size]))
+                for i in range(0, len(batch_inds), chunk_size)
+            ]
+        )
+        self.replay_buffer.set_labels(labels)
+        self._n_clusterings += 1
+        sizes = np.bincount(labels, minlength=self.n_clusters)
+        for cluster, size in enumerate(sizes):
+            self.logger.record(f"cluster/size_{cluster}", int(size))
+        view_names = (["history"] if "history" in self.policy.views else []) + ["present", "future"]
+        for name, weight in zip(view_names, kmeans.view_weights_, strict=True):
+            self.logger.record(f"cluster/view_weight_{name}", float(weight))
+        self.logger.record("cluster/inertia", float(kmeans.inertia_))
+        self.logger.record("cluster/seconds", time.perf_counter() - start)
+        self.logger.record("cluster/n_clusterings", self._n_clusterings)
+
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        if self.batch_size_growth:
+            batch_size = min(batch_size * (self._n_clusterings + 8) // 8, 4 * batch_size)
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         use_future = "future" in self.policy.views

@@ -1,0 +1,30 @@
+# Every target creates .venv on first use: torch 2.13.0 (the CPU wheel) first, then the package with its test extras.
+VENV ?= .venv
+PYTHON := $(VENV)/bin/python
+SEED ?= 1
+
+.PHONY: setup train test lint format
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PYTHON) || python3 -m venv $(VENV)
+	$(PYTHON) -m pip install --quiet --upgrade pip
+	$(PYTHON) -m pip install --quiet torch==2.13.0
+	$(PYTHON) -m pip install --quiet -e ".[tests]"
+	touch $@
+
+# Trains MVRL on PendulumNoVel-v1 (30k steps) and prints the evaluation returns at the end
+train: setup
+	$(PYTHON) benchmarks/pendulum_novel.py --variants default --seeds $(SEED) --out logs/pendulum_novel.jsonl
+
+test: setup
+	$(PYTHON) -m pytest tests -q
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: setup
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .

@@ -1,0 +1,83 @@
+"""
+Training throughput and replay memory of MVRL against SB3 TD3, measured side by side in one process.
+
+Both use the same MLP sizes and batch size on the same env. After a warm-up past ``learning_starts``, the
+two models train in alternating chunks of ``--chunk`` steps, so that load from other processes on the
+machine hits both alike; the figure is the median over chunks of seconds per 1,000 training steps (one env
+step and one gradient step each).
+
+    python benchmarks/throughput.py --env HalfCheetah-v5 --threads 1
+"""
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_mvrl import MVRL
+
+
+def buffer_bytes_per_transition(model: BaseAlgorithm) -> float:
+    buffer = model.replay_buffer
+    assert buffer is not None
+    total = sum(array.nbytes for array in vars(buffer).values() if isinstance(array, np.ndarray))
+    return total / (buffer.buffer_size * buffer.n_envs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--chunk", type=int, default=500)
+    parser.add_argument("--repeats", type=int, default=4)
+    parser.add_argument("--net-arch", type=int, nargs="+", default=[400, 300])
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--mvrl-kwargs", type=json.loads, default={}, help="JSON, e.g. '{\"history_length\": 8}'")
+    parser.add_argument("--out", type=Path, default=None, help="append the result as a JSON line")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+
+    common: dict[str, Any] = dict(
+        buffer_size=100_000, learning_starts=1_000, batch_size=args.batch_size, seed=0, device="cpu", verbose=0
+    )
+    mvrl_kwargs = dict(args.mvrl_kwargs)
+    policy_kwargs = {"net_arch": args.net_arch, **mvrl_kwargs.pop("policy_kwargs", {})}
+    models = {
+        "td3": TD3("MlpPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch), **common),
+        "mvrl": MVRL("MlpMultiViewPolicy", args.env, policy_kwargs=policy_kwargs, **common, **mvrl_kwargs),
+    }
+    for model in models.values():
+        model.learn(common["learning_starts"] + 200)
+    seconds: dict[str, list[float]] = {name: [] for name in models}
+    for _ in range(args.repeats):
+        for name, model in models.items():
+            start = time.perf_counter()
+            model.learn(args.chunk, reset_num_timesteps=False)
+            seconds[name].append((time.perf_counter() - start) * 1000 / args.chunk)
+    result = {
+        "env": args.env,
+        "threads": args.threads,
+        "net_arch": args.net_arch,
+        "batch_size": args.batch_size,
+        "mvrl_kwargs": args.mvrl_kwargs,
+        "machine": f"{platform.machine()} {platform.processor() or platform.platform()}",
+        "s_per_1000_steps": {name: round(float(np.median(values)), 2) for name, values in seconds.items()},
+        "all_chunks": {name: [round(v, 2) for v in values] for name, values in seconds.items()},
+        "bytes_per_transition": {name: buffer_bytes_per_transition(model) for name, model in models.items()},
+    }
+    result["throughput_ratio_mvrl_over_td3"] = round(result["s_per_1000_steps"]["td3"] / result["s_per_1000_steps"]["mvrl"], 3)
+    print(json.dumps(result, indent=2))
+    if args.out is not None:
+        with args.out.open("a") as file:
+            file.write(json.dumps(result) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,147 @@
+"""Per-cluster sampling of MultiViewReplayBuffer and the periodic clustering of MVRL."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+
+from sb3_mvrl import MVRL, MultiViewReplayBuffer
+
+
+def filled_buffer(counting_env_fn, ratio: float, size: int = 200, n_envs: int = 2) -> MultiViewReplayBuffer:
+    env = make_vec_env(counting_env_fn, n_envs=n_envs, seed=0)
+    buffer = MultiViewReplayBuffer(
+        size * n_envs, env.observation_space, env.action_space, n_envs=n_envs, history_length=3, cluster_sample_ratio=ratio
+    )
+    obs = env.reset()
+    for _ in range(size):
+        action = np.random.uniform(-1, 1, size=(n_envs, 2)).astype(np.float32)
+        next_obs, reward, done, infos = env.step(action)
+        buffer.add(obs, next_obs, action, reward, done, infos)
+        obs = next_obs
+    return buffer
+
+
+def imbalanced_labels(n: int) -> np.ndarray:
+    # 80% / 15% / 5%: a uniform batch is far from balanced
+    return np.repeat([0, 1, 2], [int(0.8 * n), int(0.15 * n), n - int(0.8 * n) - int(0.15 * n)])[np.random.permutation(n)]
+
+
+def batch_clusters(buffer: MultiViewReplayBuffer, batch_size: int) -> np.ndarray:
+    np.random.seed(1)
+    samples = buffer.sample(batch_size)
+    # The CountingEnv observation identifies the transition: look its label up
+    slot_env = {(float(o[0]), float(o[1])): i for i, o in enumerate(buffer.observations.reshape(-1, 3))}
+    flat = [slot_env[(float(o[0]), float(o[1]))] for o in samples.observations.numpy()]
+    return buffer.labels.reshape(-1)[flat]
+
+
+def test_ratio_one_is_balanced(counting_env_fn):
+    buffer = filled_buffer(counting_env_fn, ratio=1.0)
+    buffer.set_labels(imbalanced_labels(400))
+    counts = np.bincount(batch_clusters(buffer, 301), minlength=3)
+    assert counts.sum() == 301 and counts.max() - counts.min() <= 1
+
+
+def test_ratio_zero_is_uniform(counting_env_fn):
+    buffer = filled_buffer(counting_env_fn, ratio=0.0)
+    buffer.set_labels(imbalanced_labels(400))
+    counts = np.bincount(batch_clusters(buffer, 2000), minlength=3) / 2000
+    np.testing.assert_allclose(counts, [0.8, 0.15, 0.05], atol=0.04)
+
+
+def test_partial_ratio_mixes(counting_env_fn):
+    buffer = filled_buffer(counting_env_fn, ratio=0.5)
+    buffer.set_labels(imbalanced_labels(400))
+    share = np.bincount(batch_clusters(buffer, 3000), minlength=3) / 3000
+    # Half balanced (1/3 each), half uniform
+    np.testing.assert_allclose(share, 0.5 / 3 + 0.5 * np.array([0.8, 0.15, 0.05]), atol=0.04)
+
+
+def test_unlabelled_never_in_cluster_part_and_small_clusters_repeat(counting_env_fn):
+    env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
+    buffer = filled_buffer(counting_env_fn, ratio=1.0, size=50, n_envs=1)
+    labels = np.zeros(50, dtype=int)
+    labels[:2] = 1  # a cluster of two, smaller than its share
+    buffer.set_labels(labels)
+    obs = env.reset()
+    for _ in range(30):  # overwrite 30 slots (wrap-around): they become unlabelled
+        next_obs, reward, done, infos = env.step(np.zeros((1, 2), dtype=np.float32))
+        buffer.add(obs, next_obs, np.zeros((1, 2), dtype=np.float32), reward, done, infos)
+        obs = next_obs
+    assert (buffer.labels == -1).sum() == 30
+    for _ in range(50):
+        flat = buffer.sample_per_cluster(20)
+        assert np.all(buffer.labels.reshape(-1)[flat] >= 0)
+        assert len(flat) == 20
+    # Slots 0 and 1 were overwritten: cluster 1 is gone, cluster 0 takes the whole share
+    assert buffer.labels[0, 0] == -1 and np.all(buffer.labels.reshape(-1)[buffer.sample_per_cluster(20)] == 0)
+    buffer.set_labels(np.r_[np.ones(2), np.zeros(48)].astype(int))
+    flat = buffer.sample_per_cluster(20)
+    ones = flat[buffer.labels.reshape(-1)[flat] == 1]
+    assert len(ones) == 10 and len(np.unique(ones)) == 2
+
+
+def test_bad_labels_and_ratio(counting_env_fn):
+    buffer = filled_buffer(counting_env_fn, ratio=0.5, size=10)
+    with pytest.raises(ValueError, match="Expected 20 non-negative labels"):
+        buffer.set_labels(np.zeros(5, dtype=int))
+    with pytest.raises(ValueError, match="cluster_sample_ratio must be in"):
+        MVRL("MlpMultiViewPolicy", "Pendulum-v1", cluster_sample_ratio=1.5)
+
+
+def test_mvrl_clusters_on_schedule_and_logs(tmp_path, counting_env_fn):
+    env = make_vec_env(counting_env_fn, n_envs=2, seed=0)
+    model = MVRL(
+        "MlpMultiViewPolicy",
+        env,
+        history_length=4,
+        learning_starts=50,
+        batch_size=32,
+        cluster_freq=100,
+        cluster_sample_ratio=0.5,
+        batch_size_growth=True,
+        policy_kwargs=dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8),
+        seed=0,
+    )
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(340, log_interval=1)
+    # 2 envs: 340 steps -> clusterings at 100, 200, 300
+    assert model._n_clusterings == 3
+    labels = model.replay_buffer.labels[: model.replay_buffer.size()]
+    # Transitions added after the last clustering (steps 300..340 -> 20 slots) are unlabelled
+    assert (labels == -1).sum() == 2 * 20 and set(np.unique(labels[labels >= 0])) <= {0, 1, 2}
+    log = pd.read_csv(tmp_path / "progress.csv")
+    for key in (
+        "cluster/size_0",
+        "cluster/view_weight_history",
+        "cluster/view_weight_future",
+        "cluster/inertia",
+        "cluster/seconds",
+    ):
+        assert key in log.columns and log[key].notna().any(), key
+    assert log["cluster/n_clusterings"].max() == 3
+    sizes = log[["cluster/size_0", "cluster/size_1", "cluster/size_2"]].dropna().iloc[0]
+    assert sizes.sum() == 2 * 50  # first clustering at step 100: 50 slots x 2 envs
+
+
+def test_labels_survive_replay_buffer_save_load(tmp_path, counting_env_fn):
+    env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
+    kwargs = dict(
+        history_length=3,
+        learning_starts=20,
+        batch_size=16,
+        cluster_freq=60,
+        cluster_sample_ratio=0.5,
+        policy_kwargs=dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8),
+    )
+    model = MVRL("MlpMultiViewPolicy", env, **kwargs)
+    model.learn(80)
+    model.save_replay_buffer(tmp_path / "buffer")
+    other = MVRL("MlpMultiViewPolicy", env, **kwargs)
+    other.load_replay_buffer(tmp_path / "buffer")
+    np.testing.assert_array_equal(other.replay_buffer.labels, model.replay_buffer.labels)
+    assert (model.replay_buffer.labels >= 0).sum() == 60
+    for a, b in zip(other.replay_buffer._cluster_members, model.replay_buffer._cluster_members, strict=True):
+        np.testing.assert_array_equal(a, b)
