@@ -154,8 +154,8 @@ def test_memory_per_transition_independent_of_history_length(counting_env_fn):
     plain = ReplayBuffer(1000, env.observation_space, env.action_space)
     plain_size = sum(a.nbytes for a in vars(plain).values() if isinstance(a, np.ndarray))
     assert sizes[0] == sizes[1] == sizes[2]
-    # One int32 per transition on top of SB3's buffer (plus the per-env episode counters)
-    assert sizes[0] - plain_size == 1000 * 4 + 4
+    # An int32 step counter and an int16 cluster label per transition on top of SB3's buffer (plus per-env counters)
+    assert sizes[0] - plain_size == 1000 * (4 + 2) + 4
 
 
 def test_replay_buffer_save_load_round_trip(tmp_path, counting_env_fn):
