@@ -31,6 +31,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "no_future": {"policy_kwargs": {"views": ("history", "present")}},
     "no_history": {"policy_kwargs": {"views": ("present", "future")}},
     "history_only": {"policy_kwargs": {"views": ("history",)}},
+    "truncated_bptt_4": {"policy_kwargs": {"history_grad_steps": 4}},
 }
 
 

@@ -51,6 +51,10 @@ def main() -> None:
     policy_kwargs = {"net_arch": args.net_arch, **mvrl_kwargs.pop("policy_kwargs", {})}
     models = {
         "td3": TD3("MlpPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch), **common),
+        # TD3 with the multi-tensor Adam that MVRL uses by default, to separate that gain from the rest
+        "td3_foreach": TD3(
+            "MlpPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch, optimizer_kwargs={"foreach": True}), **common
+        ),
         "mvrl": MVRL("MlpMultiViewPolicy", args.env, policy_kwargs=policy_kwargs, **common, **mvrl_kwargs),
     }
     for model in models.values():
@@ -72,7 +76,9 @@ def main() -> None:
         "all_chunks": {name: [round(v, 2) for v in values] for name, values in seconds.items()},
         "bytes_per_transition": {name: buffer_bytes_per_transition(model) for name, model in models.items()},
     }
-    result["throughput_ratio_mvrl_over_td3"] = round(result["s_per_1000_steps"]["td3"] / result["s_per_1000_steps"]["mvrl"], 3)
+    for reference in ("td3", "td3_foreach"):
+        ratio = result["s_per_1000_steps"][reference] / result["s_per_1000_steps"]["mvrl"]
+        result[f"throughput_ratio_mvrl_over_{reference}"] = round(ratio, 3)
     print(json.dumps(result, indent=2))
     if args.out is not None:
         with args.out.open("a") as file:

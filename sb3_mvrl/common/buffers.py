@@ -176,7 +176,8 @@ class MultiViewReplayBuffer(ReplayBuffer):
             action_window[:, 1:],
             mask[:, 1:],
         )
-        return MultiViewReplayBufferSamples(*(self.to_torch(np.ascontiguousarray(array)) for array in data))
+        # The arrays are fresh copies (fancy indexing): no need to copy them again
+        return MultiViewReplayBufferSamples(*(self.to_torch(np.ascontiguousarray(array), copy=False) for array in data))
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> MultiViewReplayBufferSamples:  # type: ignore[override]
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))

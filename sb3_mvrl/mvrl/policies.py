@@ -50,6 +50,8 @@ class MultiViewExtractor(nn.Module):
     - history: a GRU over the window of (observation, action, mask) triples, oldest first; the mask is an
       input channel so that an all-zero observation (a flickering sensor) is not mistaken for padding.
       Padding sits before the first real step, so the final hidden state always comes after the real steps.
+      With ``history_grad_steps=k`` gradients flow back through the last k steps only (truncated
+      backpropagation through time): the features are the same, the backward pass is cheaper.
     - present: an MLP over the current observation.
     - future: an embedding of (history, present) from which a linear head predicts the next observation
       and the reward; it is trained by the auxiliary loss :meth:`future_loss`, and the prediction is the
@@ -58,7 +60,8 @@ class MultiViewExtractor(nn.Module):
     :param observation_space: flat Box observation space
     :param action_space: Box action space
     :param views: the views to use, any of ``("history", "present", "future")``
-    :param history_hidden_size: width of the history input layer and of the GRU
+    :param history_hidden_size: width of the GRU
+    :param history_grad_steps: number of last window steps that gradients flow through (None: all)
     :param present_dim: output width of the present MLP
     :param future_dim: width of the future embedding
     :param activation_fn: activation function
@@ -69,9 +72,10 @@ class MultiViewExtractor(nn.Module):
         observation_space: spaces.Box,
         action_space: spaces.Box,
         views: Sequence[str] = VIEWS,
-        history_hidden_size: int = 64,
-        present_dim: int = 64,
-        future_dim: int = 64,
+        history_hidden_size: int = 32,
+        history_grad_steps: int | None = None,
+        present_dim: int = 32,
+        future_dim: int = 32,
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
         super().__init__()
@@ -79,14 +83,17 @@ class MultiViewExtractor(nn.Module):
         unknown = set(self.views) - set(VIEWS)
         if unknown or len(set(self.views)) != len(self.views):
             raise ValueError(f"views must be distinct names among {VIEWS}, got {views}.")
+        if history_grad_steps is not None and history_grad_steps < 1:
+            raise ValueError(f"history_grad_steps must be None (all steps) or at least 1, got {history_grad_steps}.")
         if not {"history", "present"} & set(self.views):
             raise ValueError(f"views must contain 'history' or 'present' (the future head predicts from them), got {views}.")
         self.obs_dim = int(np.prod(observation_space.shape))
         action_dim = int(np.prod(action_space.shape))
         features_dim = 0
         if "history" in self.views:
-            self.history_input = nn.Sequential(nn.Linear(self.obs_dim + action_dim + 1, history_hidden_size), activation_fn())
-            self.history_gru = nn.GRU(history_hidden_size, history_hidden_size, batch_first=True)
+            # The GRU reads the raw triples: a projection layer before it added a fifth to its forward + backward time
+            self.history_gru = nn.GRU(self.obs_dim + action_dim + 1, history_hidden_size, batch_first=True)
+            self.history_grad_steps = history_grad_steps
             self.history_norm = nn.LayerNorm(history_hidden_size)
             features_dim += history_hidden_size
         if "present" in self.views:
@@ -117,7 +124,13 @@ class MultiViewExtractor(nn.Module):
         embeddings: dict[str, th.Tensor] = {}
         if "history" in self.views:
             steps = th.cat([history_observations.flatten(2), history_actions, history_mask.unsqueeze(-1)], dim=-1)
-            _, last_hidden = self.history_gru(self.history_input(steps))
+            split = steps.shape[1] - (self.history_grad_steps or steps.shape[1])
+            hidden = None
+            if split > 0 and th.is_grad_enabled():
+                with th.no_grad():
+                    _, hidden = self.history_gru(steps[:, :split])
+                steps = steps[:, split:]
+            _, last_hidden = self.history_gru(steps, hidden)
             embeddings["history"] = self.history_norm(last_hidden[-1])
         if "present" in self.views:
             embeddings["present"] = self.present_net(observations.flatten(1))
@@ -232,6 +245,7 @@ class MultiViewPolicy(BasePolicy):
     :param activation_fn: activation function
     :param views: the views to use, any of ``("history", "present", "future")``; each ablation is one argument
     :param history_hidden_size: width of the history GRU
+    :param history_grad_steps: number of last window steps that gradients flow through (None: all)
     :param present_dim: output width of the present MLP
     :param future_dim: width of the future embedding
     :param share_features_extractor: whether the actor reads the critic's encoder (see above)
@@ -255,9 +269,10 @@ class MultiViewPolicy(BasePolicy):
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         views: Sequence[str] = VIEWS,
-        history_hidden_size: int = 64,
-        present_dim: int = 64,
-        future_dim: int = 64,
+        history_hidden_size: int = 32,
+        history_grad_steps: int | None = None,
+        present_dim: int = 32,
+        future_dim: int = 32,
         share_features_extractor: bool = True,
         n_critics: int = 2,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -267,6 +282,9 @@ class MultiViewPolicy(BasePolicy):
         check_spaces(observation_space, action_space)
         if history_length < 1:
             raise ValueError(f"history_length must be at least 1, got {history_length}.")
+        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            # Multi-tensor Adam: the same update in a few kernels instead of a Python loop over tensors (CPU too)
+            optimizer_kwargs = {"foreach": True}
         super().__init__(
             observation_space,
             action_space,
@@ -286,6 +304,7 @@ class MultiViewPolicy(BasePolicy):
         self.activation_fn = activation_fn
         self.views = tuple(views)
         self.history_hidden_size = history_hidden_size
+        self.history_grad_steps = history_grad_steps
         self.present_dim = present_dim
         self.future_dim = future_dim
         self.share_features_extractor = share_features_extractor
@@ -294,6 +313,7 @@ class MultiViewPolicy(BasePolicy):
         self.extractor_kwargs = dict(
             views=self.views,
             history_hidden_size=history_hidden_size,
+            history_grad_steps=history_grad_steps,
             present_dim=present_dim,
             future_dim=future_dim,
             activation_fn=activation_fn,
@@ -336,6 +356,7 @@ class MultiViewPolicy(BasePolicy):
                 activation_fn=self.activation_fn,
                 views=self.views,
                 history_hidden_size=self.history_hidden_size,
+                history_grad_steps=self.history_grad_steps,
                 present_dim=self.present_dim,
                 future_dim=self.future_dim,
                 share_features_extractor=self.share_features_extractor,
@@ -389,9 +410,9 @@ class MultiViewPolicy(BasePolicy):
         return self.actor(self.actor_features(observation.float(), *history))
 
     def _check_state(self, state: tuple[np.ndarray, ...], n_envs: int) -> HistoryState:
-        expected = self.initial_state(n_envs)
-        if len(state) != 3 or any(np.shape(a) != b.shape for a, b in zip(state, expected, strict=False)):
-            shapes = tuple(b.shape for b in expected)
+        n, obs_shape = self.history_length, self.observation_space.shape
+        shapes = ((n_envs, n, *obs_shape), (n_envs, n, self.action_dim), (n_envs, n))  # type: ignore[misc]
+        if len(state) != 3 or any(np.shape(a) != shape for a, shape in zip(state, shapes, strict=False)):
             raise ValueError(
                 f"state must be (history_observations, history_actions, history_mask) with shapes {shapes}, "
                 f"got {tuple(np.shape(a) for a in state)}. Pass state=None at the start of an episode and then the "
