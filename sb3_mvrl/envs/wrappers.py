@@ -247,7 +247,28 @@ class _CorruptObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArg
         return self.observation(observation), info
 
 
-class Flicker(_CorruptObservation):
+class _ZeroWithProbability(_CorruptObservation):
+    """
+    Base class for the corruptions that zero (part of) the observation with probability ``p`` per step.
+
+    :param env: Environment with a 1-D Box observation space
+    :param p: Probability of zeroing
+    """
+
+    def __init__(self, env: gym.Env, p: float) -> None:
+        space = _check_flat_box(env, type(self).__name__)
+        p = _check_probability(p, type(self).__name__)
+        gym.utils.RecordConstructorArgs.__init__(self, p=p)
+        super().__init__(env)
+        self.p = p
+        if p > 0:
+            self.observation_space = _widen_to_zero(space)
+
+    def __str__(self) -> str:
+        return f"<{type(self).__name__}(p={self.p}){self.env}>"
+
+
+class Flicker(_ZeroWithProbability):
     """
     Replace the whole observation with zeros with probability ``p`` at each step (and at reset).
 
@@ -258,13 +279,7 @@ class Flicker(_CorruptObservation):
     _stream_key = 1
 
     def __init__(self, env: gym.Env, p: float = 0.2) -> None:
-        space = _check_flat_box(env, type(self).__name__)
-        p = _check_probability(p, type(self).__name__)
-        gym.utils.RecordConstructorArgs.__init__(self, p=p)
-        super().__init__(env)
-        self.p = p
-        if p > 0:
-            self.observation_space = _widen_to_zero(space)
+        super().__init__(env, p)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         """
@@ -277,9 +292,6 @@ class Flicker(_CorruptObservation):
         if self._rng.random() < self.p:
             return np.zeros_like(observation)
         return observation
-
-    def __str__(self) -> str:
-        return f"<{type(self).__name__}(p={self.p}){self.env}>"
 
 
 class GaussianNoise(_CorruptObservation):
@@ -324,7 +336,7 @@ class GaussianNoise(_CorruptObservation):
         return f"<{type(self).__name__}(sigma={self.sigma}){self.env}>"
 
 
-class SensorMissing(_CorruptObservation):
+class SensorMissing(_ZeroWithProbability):
     """
     Zero each dimension of the observation independently with probability ``p`` at each step (and at reset).
 
@@ -335,13 +347,7 @@ class SensorMissing(_CorruptObservation):
     _stream_key = 3
 
     def __init__(self, env: gym.Env, p: float = 0.1) -> None:
-        space = _check_flat_box(env, type(self).__name__)
-        p = _check_probability(p, type(self).__name__)
-        gym.utils.RecordConstructorArgs.__init__(self, p=p)
-        super().__init__(env)
-        self.p = p
-        if p > 0:
-            self.observation_space = _widen_to_zero(space)
+        super().__init__(env, p)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         """
@@ -352,6 +358,3 @@ class SensorMissing(_CorruptObservation):
         """
         missing = self._rng.random(np.shape(observation)) < self.p
         return np.where(missing, 0, observation).astype(self.observation_space.dtype, copy=False)
-
-    def __str__(self) -> str:
-        return f"<{type(self).__name__}(p={self.p}){self.env}>"
