@@ -1,10 +1,12 @@
 """
 History-view learning check: MVRL on PendulumNoVel-v1 (rl-zoo3's Pendulum with the velocity zeroed).
 
-Settings follow the issue's protocol: 30k steps, gamma 0.98, learning_starts 1e4, every other setting MVRL's
-default unless a named variant overrides it; deterministic evaluation every 5k steps over 10 episodes on a
-separate env. Results are appended to a JSON-lines file as each run ends, and runs already there are
-skipped, so the script can be stopped and started again.
+Settings: 30k steps, gamma 0.98, learning_starts 1e4, every other setting MVRL's default unless a named
+variant overrides it; deterministic evaluation every 5k steps over 10 episodes on a separate env. The
+baselines (``td3``, ``sac``, ``td3_history``) use rl-zoo3's Pendulum settings (lr 1e-3, net [400, 300],
+buffer 2e5, normal action noise 0.1 for TD3) with the same budget, seeds and evaluation. Results are
+appended to a JSON-lines file as each run ends, and runs already there are skipped, so the script can be
+stopped and started again.
 
     python benchmarks/pendulum_novel.py --variants default --seeds 1 2 3 --threads 1
 """
@@ -19,8 +21,11 @@ from typing import Any
 import numpy as np
 import rl_zoo3.import_envs  # noqa: F401  (registers PendulumNoVel-v1)
 import torch as th
+from rl_zoo3.wrappers import HistoryWrapper
+from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.noise import NormalActionNoise
 
 from sb3_mvrl import MVRL
 
@@ -33,14 +38,26 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "history_only": {"policy_kwargs": {"views": ("history",)}},
     "truncated_bptt_4": {"policy_kwargs": {"history_grad_steps": 4}},
 }
+ZOO_PENDULUM: dict[str, Any] = {"learning_rate": 1e-3, "buffer_size": 200_000, "policy_kwargs": {"net_arch": [400, 300]}}
+BASELINES: dict[str, tuple[type, dict[str, Any]]] = {
+    "td3": (TD3, {**ZOO_PENDULUM, "action_noise": NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))}),
+    "sac": (SAC, ZOO_PENDULUM),
+    "td3_history": (TD3, {**ZOO_PENDULUM, "action_noise": NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))}),
+}
 
 
 def run(variant: str, seed: int, steps: int, eval_freq: int) -> dict[str, Any]:
-    env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=seed)
+    # The frame-stack baseline sees the last 15 observations and actions, as rl-zoo3's HistoryWrapper gives them
+    wrapper = (lambda env: HistoryWrapper(env, horizon=15)) if variant == "td3_history" else None
+    env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=seed, wrapper_class=wrapper)
     # Evaluation episodes use their own seeds, never the training env's
-    eval_env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=10_000 + seed)
-    kwargs: dict[str, Any] = {"gamma": 0.98, "learning_starts": 10_000, **VARIANTS[variant]}
-    model = MVRL("MlpMultiViewPolicy", env, seed=seed, **kwargs)
+    eval_env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=10_000 + seed, wrapper_class=wrapper)
+    if variant in BASELINES:
+        algo, overrides = BASELINES[variant]
+        model = algo("MlpPolicy", env, seed=seed, gamma=0.98, learning_starts=10_000, **overrides)
+    else:
+        kwargs: dict[str, Any] = {"gamma": 0.98, "learning_starts": 10_000, **VARIANTS[variant]}
+        model = MVRL("MlpMultiViewPolicy", env, seed=seed, **kwargs)
     start = time.time()
     with tempfile.TemporaryDirectory() as log_path:
         # EvalCallback keeps its results only when it has a log path
@@ -61,7 +78,7 @@ def run(variant: str, seed: int, steps: int, eval_freq: int) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--variants", nargs="+", default=["default"], choices=sorted(VARIANTS))
+    parser.add_argument("--variants", nargs="+", default=["default"], choices=sorted([*VARIANTS, *BASELINES]))
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--eval-freq", type=int, default=5_000)
