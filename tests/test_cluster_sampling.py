@@ -145,3 +145,56 @@ def test_labels_survive_replay_buffer_save_load(tmp_path, counting_env_fn):
     assert (model.replay_buffer.labels >= 0).sum() == 60
     for a, b in zip(other.replay_buffer._cluster_members, model.replay_buffer._cluster_members, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_clustering_schedule_restarts_with_learn(counting_env_fn):
+    env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
+    model = MVRL(
+        "MlpMultiViewPolicy",
+        env,
+        history_length=3,
+        learning_starts=20,
+        batch_size=16,
+        cluster_freq=30,
+        policy_kwargs=dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8),
+    )
+    model.learn(90)
+    assert model._n_clusterings == 3
+    model.learn(90)  # reset_num_timesteps=True: the schedule starts again
+    assert model._n_clusterings == 6
+    model.learn(30, reset_num_timesteps=False)
+    assert model._n_clusterings == 7
+
+
+def test_buffer_reset_forgets_labels(counting_env_fn):
+    buffer = filled_buffer(counting_env_fn, ratio=1.0, size=20)
+    buffer.set_labels(np.zeros(40, dtype=int))
+    buffer.reset()
+    assert buffer.size() == 0 and np.all(buffer.labels == -1) and len(buffer.sample_per_cluster(10)) == 0
+
+
+def test_loaded_buffer_samples_with_the_model_ratio(tmp_path, counting_env_fn):
+    env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
+    small = dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8)
+    model = MVRL("MlpMultiViewPolicy", env, history_length=3, cluster_sample_ratio=0.5, policy_kwargs=small)
+    model.save_replay_buffer(tmp_path / "buffer")
+    other = MVRL("MlpMultiViewPolicy", env, history_length=3, cluster_sample_ratio=0.0, policy_kwargs=small)
+    other.load_replay_buffer(tmp_path / "buffer")
+    assert other.replay_buffer.cluster_sample_ratio == 0.0
+    mismatched = MVRL("MlpMultiViewPolicy", env, history_length=4, policy_kwargs=small)
+    with pytest.raises(ValueError, match="history_length=3"):
+        mismatched.load_replay_buffer(tmp_path / "buffer")
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"clustering_kwargs": {"n_init": 0}}, "n_init must be >= 1"),
+        ({"clustering_kwargs": {"max_fit_samples": 2}}, "max_fit_samples=2 should be >= n_clusters=3"),
+        ({"policy_delay": 0}, "policy_delay must be at least 1"),
+        ({"replay_buffer_kwargs": {"history_length": 4}}, "set it once"),
+    ],
+)
+def test_bad_clustering_and_update_settings_raise_at_construction(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MVRL("MlpMultiViewPolicy", "Pendulum-v1", **kwargs)

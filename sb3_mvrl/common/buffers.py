@@ -103,8 +103,12 @@ class MultiViewReplayBuffer(ReplayBuffer):
 
     def reset(self) -> None:
         super().reset()
+        # BaseBuffer.__init__ calls reset() before these exist
         if hasattr(self, "_current_episode_steps"):
             self._current_episode_steps[:] = 0
+            self.episode_steps[:] = 0
+            self.labels[:] = -1
+            self._cluster_members = []
 
     def start_new_episodes(self) -> None:
         """Mark the next transition of every env as the first of its episode (call it after resetting the envs)."""

@@ -141,7 +141,7 @@ class MultiViewKMeans:
         :param views: One array or tensor of shape ``(n_samples, n_features_v)`` per view, rows aligned across views
         :return: The fitted estimator
         """
-        self._check_params()
+        self.check_params()
         self._fitted = False
         views, n_samples = self._check_views(views)
         if n_samples < self.n_clusters:
@@ -216,7 +216,7 @@ class MultiViewKMeans:
         """
         return self.fit(views).labels_
 
-    def _check_params(self) -> None:
+    def check_params(self) -> None:
         """Raise a ValueError on invalid hyperparameters."""
         if self.n_clusters < 1:
             raise ValueError(f"n_clusters must be >= 1, got {self.n_clusters}")

@@ -1,5 +1,7 @@
 """MVRL: TD3 on multi-view (history, present, future) features, with a history replay buffer."""
 
+import io
+import pathlib
 import time
 from typing import Any, ClassVar, TypeVar
 
@@ -143,6 +145,10 @@ class MVRL(OffPolicyAlgorithm):
             raise ValueError(f"cluster_sample_ratio must be in [0, 1] (0 turns clustering off), got {cluster_sample_ratio}.")
         if n_clusters < 1 or cluster_freq < 1:
             raise ValueError(f"n_clusters and cluster_freq must be positive, got {n_clusters} and {cluster_freq}.")
+        if policy_delay < 1:
+            raise ValueError(f"policy_delay must be at least 1, got {policy_delay}.")
+        # Bad clustering settings fail now rather than at the first clustering, cluster_freq steps into training
+        MultiViewKMeans(n_clusters=n_clusters, **(clustering_kwargs or {})).check_params()
         policy_kwargs = dict(policy_kwargs or {})
         if policy_kwargs.setdefault("history_length", history_length) != history_length:
             raise ValueError(
@@ -150,8 +156,12 @@ class MVRL(OffPolicyAlgorithm):
                 f"history_length={history_length}: set it once, with MVRL(history_length=...)."
             )
         replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
-        replay_buffer_kwargs["history_length"] = history_length
-        replay_buffer_kwargs["cluster_sample_ratio"] = cluster_sample_ratio
+        for name, value in (("history_length", history_length), ("cluster_sample_ratio", cluster_sample_ratio)):
+            if replay_buffer_kwargs.setdefault(name, value) != value:
+                raise ValueError(
+                    f"replay_buffer_kwargs['{name}']={replay_buffer_kwargs[name]} differs from {name}={value}: "
+                    f"set it once, with MVRL({name}=...)."
+                )
         super().__init__(
             policy,
             env,
@@ -190,6 +200,7 @@ class MVRL(OffPolicyAlgorithm):
         self.batch_size_growth = batch_size_growth
         self.clustering_kwargs = clustering_kwargs or {}
         self._n_clusterings = 0
+        self._last_clustering_step = 0
         # Per-env windows of the training rollouts (kept apart from the states that predict() hands out)
         self._history: HistoryState | None = None
 
@@ -198,6 +209,8 @@ class MVRL(OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         check_spaces(self.observation_space, self.action_space)
+        # The model's value wins over one saved with the model (e.g. MVRL.load(..., cluster_sample_ratio=0))
+        self.replay_buffer_kwargs["cluster_sample_ratio"] = self.cluster_sample_ratio
         super()._setup_model()
         if self.action_noise is None and self.exploration_noise > 0:
             assert isinstance(self.action_space, spaces.Box)
@@ -219,9 +232,12 @@ class MVRL(OffPolicyAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, Any]:
-        last_obs = self._last_obs
+        # The condition under which SB3 resets the envs
+        envs_reset = reset_num_timesteps or self._last_obs is None
+        if reset_num_timesteps:
+            self._last_clustering_step = 0
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if self._last_obs is not last_obs or self._history is None:
+        if envs_reset or self._history is None:
             # The envs were reset: every env starts a new episode, in the windows and in the buffer
             self._history = self.policy.initial_state(self.n_envs)
             self.replay_buffer.start_new_episodes()
@@ -259,8 +275,27 @@ class MVRL(OffPolicyAlgorithm):
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._history = reset_history(self._history, dones)
 
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer saved by ``save_replay_buffer``; it samples with this model's ``cluster_sample_ratio``.
+
+        :param path: path of the pickled replay buffer
+        :param truncate_last_traj: only used by ``HerReplayBuffer``
+        """
+        super().load_replay_buffer(path, truncate_last_traj)
+        if not isinstance(self.replay_buffer, MultiViewReplayBuffer):
+            raise ValueError(f"MVRL needs a MultiViewReplayBuffer, {path} holds a {type(self.replay_buffer).__name__}.")
+        if self.replay_buffer.history_length != self.history_length:
+            raise ValueError(
+                f"The replay buffer in {path} has history_length={self.replay_buffer.history_length}, "
+                f"the model {self.history_length}."
+            )
+        # Sampling follows the model's setting, not the one the buffer was saved with
+        self.replay_buffer.cluster_sample_ratio = self.cluster_sample_ratio
+
     def _on_step(self) -> None:
-        if self.cluster_sample_ratio > 0 and self.num_timesteps >= (self._n_clusterings + 1) * self.cluster_freq:
+        if self.cluster_sample_ratio > 0 and self.num_timesteps - self._last_clustering_step >= self.cluster_freq:
+            self._last_clustering_step = self.num_timesteps
             self.cluster_replay_buffer()
 
     @th.no_grad()
@@ -382,7 +417,8 @@ class MVRL(OffPolicyAlgorithm):
             self.critic.optimizer.step()
 
             if self._n_updates % self.policy_delay == 0:
-                # The actor loss never trains the critic's encoder: its features are detached
+                # The actor loss never trains the critic's encoder: its features are detached. They were computed
+                # before the critic step, a one-step lag that saves a GRU pass per actor update
                 critic_features = features.detach()
                 actor_features = critic_features if shared else self.policy.actor_features(*current)
                 actor_loss = -self.critic.q1_forward(critic_features, self.actor(actor_features)).mean()
