@@ -51,6 +51,18 @@ def test_learn_predict_save_load(tmp_path):
     assert loaded.num_timesteps == 60
 
 
+def test_plain_load_recreates_an_env_given_by_id(tmp_path):
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=0, **SMALL)
+    model.save(tmp_path / "by_id")
+    loaded = MVRL.load(tmp_path / "by_id")
+    assert loaded.get_env() is not None and loaded.get_env().num_envs == 1
+    mean, _ = evaluate_policy(loaded, loaded.get_env(), n_eval_episodes=1)
+    assert -2000 < mean <= 0
+    # Built on an env object: nothing is guessed, as in SB3
+    MVRL("MlpMultiViewPolicy", gym.make("Pendulum-v1"), **SMALL).save(tmp_path / "by_object")
+    assert MVRL.load(tmp_path / "by_object").get_env() is None
+
+
 def test_predict_state_is_the_history_window():
     model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=0, history_length=4, **{**SMALL, "learning_starts": 10})
     model.learn(20)

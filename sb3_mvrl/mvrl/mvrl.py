@@ -8,6 +8,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -188,6 +189,8 @@ class MVRL(OffPolicyAlgorithm):
             supported_action_spaces=None,
             support_multi_env=True,
         )
+        # A model built from an env id gets that env back on a plain MVRL.load(path) (see load)
+        self.env_id = env if isinstance(env, str) else None
         self.history_length = history_length
         self.exploration_noise = exploration_noise
         self.policy_delay = policy_delay
@@ -460,6 +463,46 @@ class MVRL(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfMVRL],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfMVRL:
+        """
+        Load the model from a zip-file, as every SB3 algorithm does.
+
+        One addition: a model that was created from an env id (``MVRL(policy, "Pendulum-v1")``) and is loaded
+        without ``env`` gets a new env of that id, so that ``model.get_env()`` works right away. A model built
+        on an env object (wrappers, VecNormalize, ...) needs that env passed, as in SB3.
+
+        :param path: path to the file (or a file-like) where to load the agent from
+        :param env: the new environment to run the loaded model on
+        :param device: Device on which the code should run
+        :param custom_objects: objects to replace upon loading, as in SB3
+        :param print_system_info: print system info from the saved model and the current system
+        :param force_reset: force a call to ``reset()`` before training
+        :param kwargs: extra arguments to change the model when loading
+        :return: the new model
+        """
+        model = super().load(
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
+        if env is None and model.env_id is not None:
+            model.set_env(maybe_make_env(model.env_id, model.verbose))
+        return model
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "actor", "critic", "actor_target", "critic_target"]
