@@ -86,15 +86,18 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "pendulum_novel.jsonl")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    done = set()
+    done = {}
     if args.out.exists():
-        done = {(r["variant"], r["seed"], r["steps"]) for r in map(json.loads, args.out.read_text().splitlines())}
+        done = {(r["variant"], r["seed"], r["steps"]): r for r in map(json.loads, args.out.read_text().splitlines())}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     for variant in args.variants:
         for seed in args.seeds:
-            if (variant, seed, args.steps) in done:
+            key = (variant, seed, args.steps)
+            if key in done:
+                print(f"{variant}, seed {seed}: final {done[key]['final']:.1f} (already in {args.out})")
                 continue
             result = run(variant, seed, args.steps, args.eval_freq)
-            print(json.dumps(result), flush=True)
+            print(f"{variant}, seed {seed}: final {result['final']:.1f}, evaluations {result['evaluations']}", flush=True)
             with args.out.open("a") as file:
                 file.write(json.dumps(result) + "\n")
 
