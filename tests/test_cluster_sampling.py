@@ -8,6 +8,8 @@ from stable_baselines3.common.logger import configure
 
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
 
+SMALL_POLICY = dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8)
+
 
 def filled_buffer(counting_env_fn, ratio: float, size: int = 200, n_envs: int = 2) -> MultiViewReplayBuffer:
     env = make_vec_env(counting_env_fn, n_envs=n_envs, seed=0)
@@ -102,7 +104,7 @@ def test_mvrl_clusters_on_schedule_and_logs(tmp_path, counting_env_fn):
         cluster_freq=100,
         cluster_sample_ratio=0.5,
         batch_size_growth=True,
-        policy_kwargs=dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8),
+        policy_kwargs=SMALL_POLICY,
         seed=0,
     )
     model.set_logger(configure(str(tmp_path), ["csv"]))
@@ -134,7 +136,7 @@ def test_labels_survive_replay_buffer_save_load(tmp_path, counting_env_fn):
         batch_size=16,
         cluster_freq=60,
         cluster_sample_ratio=0.5,
-        policy_kwargs=dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8),
+        policy_kwargs=SMALL_POLICY,
     )
     model = MVRL("MlpMultiViewPolicy", env, **kwargs)
     model.learn(80)
@@ -156,7 +158,7 @@ def test_clustering_schedule_restarts_with_learn(counting_env_fn):
         learning_starts=20,
         batch_size=16,
         cluster_freq=30,
-        policy_kwargs=dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8),
+        policy_kwargs=SMALL_POLICY,
     )
     model.learn(90)
     assert model._n_clusterings == 3
@@ -175,13 +177,12 @@ def test_buffer_reset_forgets_labels(counting_env_fn):
 
 def test_loaded_buffer_samples_with_the_model_ratio(tmp_path, counting_env_fn):
     env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
-    small = dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8)
-    model = MVRL("MlpMultiViewPolicy", env, history_length=3, cluster_sample_ratio=0.5, policy_kwargs=small)
+    model = MVRL("MlpMultiViewPolicy", env, history_length=3, cluster_sample_ratio=0.5, policy_kwargs=SMALL_POLICY)
     model.save_replay_buffer(tmp_path / "buffer")
-    other = MVRL("MlpMultiViewPolicy", env, history_length=3, cluster_sample_ratio=0.0, policy_kwargs=small)
+    other = MVRL("MlpMultiViewPolicy", env, history_length=3, cluster_sample_ratio=0.0, policy_kwargs=SMALL_POLICY)
     other.load_replay_buffer(tmp_path / "buffer")
     assert other.replay_buffer.cluster_sample_ratio == 0.0
-    mismatched = MVRL("MlpMultiViewPolicy", env, history_length=4, policy_kwargs=small)
+    mismatched = MVRL("MlpMultiViewPolicy", env, history_length=4, policy_kwargs=SMALL_POLICY)
     with pytest.raises(ValueError, match="history_length=3"):
         mismatched.load_replay_buffer(tmp_path / "buffer")
 
