@@ -41,12 +41,15 @@ def empty_history(n_envs: int, history_length: int, obs_shape: tuple[int, ...], 
 
 def reset_history(state: HistoryState, episode_start: np.ndarray) -> HistoryState:
     """
-    Return a copy of ``state`` whose windows are cleared for the envs where ``episode_start`` is true.
+    Return ``state`` with the windows cleared for the envs where ``episode_start`` is true (a copy if any is).
 
     :param state: the current windows
     :param episode_start: boolean array of shape (n_envs,)
     :return: the new windows
     """
+    if not np.any(episode_start):
+        # The common case on every training step: nothing to clear, no copy
+        return state
     keep = 1.0 - np.asarray(episode_start, dtype=np.float32).reshape(-1)
     return HistoryState(
         state.observations * keep.reshape(-1, *([1] * (state.observations.ndim - 1))),
