@@ -36,7 +36,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "no_future": {"policy_kwargs": {"views": ("history", "present")}},
     "no_history": {"policy_kwargs": {"views": ("present", "future")}},
     "history_only": {"policy_kwargs": {"views": ("history",)}},
-    "truncated_bptt_4": {"policy_kwargs": {"history_grad_steps": 4}},
+    # One window step per GRU step: the default before history_chunk_size existed
+    "chunk_1": {"policy_kwargs": {"history_chunk_size": 1}},
+    "chunk_1_truncated_bptt_4": {"policy_kwargs": {"history_chunk_size": 1, "history_grad_steps": 4}},
+    "chunk_3": {"policy_kwargs": {"history_chunk_size": 3}},
 }
 ZOO_PENDULUM: dict[str, Any] = {"learning_rate": 1e-3, "buffer_size": 200_000, "policy_kwargs": {"net_arch": [400, 300]}}
 BASELINES: dict[str, tuple[type, dict[str, Any]]] = {

@@ -159,29 +159,39 @@ class MultiViewReplayBuffer(ReplayBuffer):
         :return: the samples, as float32 tensors on the buffer's device
         """
         slots, valid = self.window_indices(batch_inds, env_indices)
-        mask = valid.astype(np.float32)
-        columns = env_indices[:, None]
+        # ``take`` on flat (slot, env) rows gathers several times faster than indexing two axes
+        rows = (slots * self.n_envs + env_indices[:, None]).reshape(-1)
+        observations = self.observations.reshape(-1, *self.obs_shape).take(rows, axis=0)
         # Normalise before masking so that padding stays exactly zero
-        obs_window = self._normalize_obs(self.observations[slots, columns], env).astype(np.float32)
-        obs_window *= mask.reshape(*mask.shape, *([1] * (obs_window.ndim - 2)))
-        action_window = self.actions[slots, columns].astype(np.float32) * mask[..., None]
+        obs_window = self._normalize_obs(observations, env).astype(np.float32, copy=False)
+        obs_window = obs_window.reshape(*slots.shape, *self.obs_shape)
+        action_window = self.actions.reshape(-1, self.action_dim).take(rows, axis=0).astype(np.float32, copy=False)
+        action_window = action_window.reshape(*slots.shape, self.action_dim)
+        padding = ~valid
+        obs_window[padding] = 0.0
+        action_window[padding] = 0.0
+        mask = valid.astype(np.float32)
         n = self.history_length
-        data = (
-            obs_window[:, n],
-            action_window[:, n],
-            self._normalize_obs(self.next_observations[batch_inds, env_indices], env).astype(np.float32),
-            # Only use dones that are not due to timeouts (timeouts stay zero unless handle_timeout_termination)
-            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
-            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env).astype(np.float32),
-            obs_window[:, :n],
-            action_window[:, :n],
-            mask[:, :n],
-            obs_window[:, 1:],
-            action_window[:, 1:],
-            mask[:, 1:],
-        )
+        # One tensor per window; the current and next windows are views of it, offset by one step.
         # The arrays are fresh copies (fancy indexing): no need to copy them again
-        return MultiViewReplayBufferSamples(*(self.to_torch(np.ascontiguousarray(array), copy=False) for array in data))
+        obs_window, action_window, mask = (self.to_torch(array, copy=False) for array in (obs_window, action_window, mask))
+        next_observations = self._normalize_obs(self.next_observations[batch_inds, env_indices], env).astype(np.float32)
+        # Only use dones that are not due to timeouts (timeouts stay zero unless handle_timeout_termination)
+        dones = (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1)
+        rewards = self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env).astype(np.float32)
+        return MultiViewReplayBufferSamples(
+            observations=obs_window[:, n],
+            actions=action_window[:, n],
+            next_observations=self.to_torch(next_observations, copy=False),
+            dones=self.to_torch(dones, copy=False),
+            rewards=self.to_torch(rewards, copy=False),
+            history_observations=obs_window[:, :n],
+            history_actions=action_window[:, :n],
+            history_mask=mask[:, :n],
+            next_history_observations=obs_window[:, 1:],
+            next_history_actions=action_window[:, 1:],
+            next_history_mask=mask[:, 1:],
+        )
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> MultiViewReplayBufferSamples:  # type: ignore[override]
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))

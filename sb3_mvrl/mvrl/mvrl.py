@@ -14,7 +14,6 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_mvrl.common.buffers import MultiViewReplayBuffer
@@ -78,7 +77,7 @@ class MVRL(OffPolicyAlgorithm):
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation (``net_arch``,
-        ``views``, ``history_hidden_size``, ``share_features_extractor``, ...)
+        ``views``, ``history_hidden_size``, ``history_chunk_size``, ``share_features_extractor``, ...)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run
@@ -226,6 +225,9 @@ class MVRL(OffPolicyAlgorithm):
         self.actor_target = self.policy.actor_target
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
+        # Polyak pairs, listed once: loading a model copies into these same tensors
+        self._online_parameters = [*self.critic.parameters(), *self.actor.parameters()]
+        self._target_parameters = [*self.critic_target.parameters(), *self.actor_target.parameters()]
 
     def _setup_learn(
         self,
@@ -254,11 +256,14 @@ class MVRL(OffPolicyAlgorithm):
     ) -> tuple[np.ndarray, np.ndarray]:
         # As SB3's, but the policy acts on the training windows
         if self.num_timesteps < learning_starts:
-            unscaled_action = np.array([self.action_space.sample() for _ in range(n_envs)])
+            scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
         else:
-            assert self._last_obs is not None, "self._last_obs was not set"
-            unscaled_action, _ = self.policy.predict(self._last_obs, state=self._history)  # type: ignore[arg-type]
-        scaled_action = self.policy.scale_action(unscaled_action)
+            assert self._last_obs is not None and self._history is not None, "self._last_obs was not set"
+            # predict() without its checks and mode switch (no layer of the policy depends on the mode)
+            obs_tensor, _ = self.policy.obs_to_tensor(self._last_obs)
+            with th.no_grad():
+                scaled_action = self.policy.scaled_action(obs_tensor, self._history).cpu().numpy()  # type: ignore[arg-type]
+            scaled_action = scaled_action.reshape(n_envs, *self.action_space.shape)  # type: ignore[misc]
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
@@ -436,8 +441,9 @@ class MVRL(OffPolicyAlgorithm):
                 actor_loss.backward()
                 self.actor.optimizer.step()
 
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                with th.no_grad():
+                    # SB3's polyak_update in one multi-tensor call: target += tau * (online - target)
+                    th._foreach_lerp_(self._target_parameters, self._online_parameters, self.tau)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if len(actor_losses) > 0:
@@ -505,7 +511,8 @@ class MVRL(OffPolicyAlgorithm):
         return model
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "actor", "critic", "actor_target", "critic_target"]
+        aliases = ["actor", "critic", "actor_target", "critic_target", "_online_parameters", "_target_parameters"]
+        return [*super()._excluded_save_params(), *aliases]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]

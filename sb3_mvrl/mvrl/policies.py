@@ -50,8 +50,12 @@ class MultiViewExtractor(nn.Module):
     - history: a GRU over the window of (observation, action, mask) triples, oldest first; the mask is an
       input channel so that an all-zero observation (a flickering sensor) is not mistaken for padding.
       Padding sits before the first real step, so the final hidden state always comes after the real steps.
-      With ``history_grad_steps=k`` gradients flow back through the last k steps only (truncated
-      backpropagation through time): the features are the same, the backward pass is cheaper.
+      Each GRU step reads ``history_chunk_size`` consecutive triples, concatenated: on the CPU the cost of a
+      GRU is set by its number of sequential steps far more than by its width, so a 15-step window read 5
+      triples at a time (3 GRU steps) costs under a third as much (docs/design.md). The window is padded at its
+      oldest end to a whole number of chunks; a chunk longer than the window reads it in one GRU step.
+      With ``history_grad_steps=k`` gradients flow back through the chunks that hold the last k steps only
+      (truncated backpropagation through time): the features are the same, the backward pass is cheaper.
     - present: an MLP over the current observation.
     - future: an embedding of (history, present) from which a linear head predicts the next observation
       and the reward; it is trained by the auxiliary loss :meth:`future_loss`, and the prediction is the
@@ -61,6 +65,7 @@ class MultiViewExtractor(nn.Module):
     :param action_space: Box action space
     :param views: the views to use, any of ``("history", "present", "future")``
     :param history_hidden_size: width of the GRU
+    :param history_chunk_size: number of consecutive window steps that one GRU step reads
     :param history_grad_steps: number of last window steps that gradients flow through (None: all)
     :param present_dim: output width of the present MLP
     :param future_dim: width of the future embedding
@@ -73,6 +78,7 @@ class MultiViewExtractor(nn.Module):
         action_space: spaces.Box,
         views: Sequence[str] = VIEWS,
         history_hidden_size: int = 32,
+        history_chunk_size: int = 5,
         history_grad_steps: int | None = None,
         present_dim: int = 32,
         future_dim: int = 32,
@@ -85,6 +91,8 @@ class MultiViewExtractor(nn.Module):
             raise ValueError(f"views must be distinct names among {VIEWS}, got {views}.")
         if history_grad_steps is not None and history_grad_steps < 1:
             raise ValueError(f"history_grad_steps must be None (all steps) or at least 1, got {history_grad_steps}.")
+        if history_chunk_size < 1:
+            raise ValueError(f"history_chunk_size must be at least 1, got {history_chunk_size}.")
         if not {"history", "present"} & set(self.views):
             raise ValueError(f"views must contain 'history' or 'present' (the future head predicts from them), got {views}.")
         self.obs_dim = int(np.prod(observation_space.shape))
@@ -92,7 +100,9 @@ class MultiViewExtractor(nn.Module):
         features_dim = 0
         if "history" in self.views:
             # The GRU reads the raw triples: a projection layer before it added a fifth to its forward + backward time
-            self.history_gru = nn.GRU(self.obs_dim + action_dim + 1, history_hidden_size, batch_first=True)
+            step_dim = self.obs_dim + action_dim + 1
+            self.history_gru = nn.GRU(history_chunk_size * step_dim, history_hidden_size, batch_first=True)
+            self.history_chunk_size = history_chunk_size
             self.history_grad_steps = history_grad_steps
             self.history_norm = nn.LayerNorm(history_hidden_size)
             features_dim += history_hidden_size
@@ -124,13 +134,19 @@ class MultiViewExtractor(nn.Module):
         embeddings: dict[str, th.Tensor] = {}
         if "history" in self.views:
             steps = th.cat([history_observations.flatten(2), history_actions, history_mask.unsqueeze(-1)], dim=-1)
-            split = steps.shape[1] - (self.history_grad_steps or steps.shape[1])
+            chunk = self.history_chunk_size
+            if steps.shape[1] % chunk:
+                # Zeros before the oldest step are padding, as at an episode start (their mask channel is 0)
+                steps = F.pad(steps, (0, 0, (-steps.shape[1]) % chunk, 0))
+            chunks = steps.reshape(steps.shape[0], -1, chunk * steps.shape[2])
+            grad_chunks = -(-(self.history_grad_steps or steps.shape[1]) // chunk)
+            split = chunks.shape[1] - grad_chunks
             hidden = None
             if split > 0 and th.is_grad_enabled():
                 with th.no_grad():
-                    _, hidden = self.history_gru(steps[:, :split])
-                steps = steps[:, split:]
-            _, last_hidden = self.history_gru(steps, hidden)
+                    _, hidden = self.history_gru(chunks[:, :split])
+                chunks = chunks[:, split:]
+            _, last_hidden = self.history_gru(chunks, hidden)
             embeddings["history"] = self.history_norm(last_hidden[-1])
         if "present" in self.views:
             embeddings["present"] = self.present_net(observations.flatten(1))
@@ -245,6 +261,7 @@ class MultiViewPolicy(BasePolicy):
     :param activation_fn: activation function
     :param views: the views to use, any of ``("history", "present", "future")``; each ablation is one argument
     :param history_hidden_size: width of the history GRU
+    :param history_chunk_size: number of consecutive window steps that one GRU step reads
     :param history_grad_steps: number of last window steps that gradients flow through (None: all)
     :param present_dim: output width of the present MLP
     :param future_dim: width of the future embedding
@@ -270,6 +287,7 @@ class MultiViewPolicy(BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         views: Sequence[str] = VIEWS,
         history_hidden_size: int = 32,
+        history_chunk_size: int = 5,
         history_grad_steps: int | None = None,
         present_dim: int = 32,
         future_dim: int = 32,
@@ -304,6 +322,7 @@ class MultiViewPolicy(BasePolicy):
         self.activation_fn = activation_fn
         self.views = tuple(views)
         self.history_hidden_size = history_hidden_size
+        self.history_chunk_size = history_chunk_size
         self.history_grad_steps = history_grad_steps
         self.present_dim = present_dim
         self.future_dim = future_dim
@@ -313,6 +332,7 @@ class MultiViewPolicy(BasePolicy):
         self.extractor_kwargs = dict(
             views=self.views,
             history_hidden_size=history_hidden_size,
+            history_chunk_size=history_chunk_size,
             history_grad_steps=history_grad_steps,
             present_dim=present_dim,
             future_dim=future_dim,
@@ -340,6 +360,9 @@ class MultiViewPolicy(BasePolicy):
         # Target networks are only updated by polyak averaging
         self.critic_target.train(False)
         self.actor_target.train(False)
+        modules = [*self.actor.modules(), *self.critic.modules()]
+        plain = all(type(module).train is nn.Module.train for module in modules)
+        self._mode_modules: list[nn.Module] | None = modules if plain else None
         self.critic.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
@@ -356,6 +379,7 @@ class MultiViewPolicy(BasePolicy):
                 activation_fn=self.activation_fn,
                 views=self.views,
                 history_hidden_size=self.history_hidden_size,
+                history_chunk_size=self.history_chunk_size,
                 history_grad_steps=self.history_grad_steps,
                 present_dim=self.present_dim,
                 future_dim=self.future_dim,
@@ -458,8 +482,14 @@ class MultiViewPolicy(BasePolicy):
 
         :param mode: training mode when True
         """
-        self.actor.train(mode)
-        self.critic.train(mode)
+        if self._mode_modules is None:
+            self.actor.train(mode)
+            self.critic.train(mode)
+        else:
+            # SB3's loop switches modes twice per env step, and nn.Module.train walks the module tree each time
+            # (about 0.15 ms here): with no train() override anywhere, setting the flags directly is the same
+            for module in self._mode_modules:
+                module.__dict__["training"] = mode
         self.training = mode
 
 

@@ -36,6 +36,7 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     hyperparams["policy_kwargs"] = {
         "net_arch": NET_ARCH[hyperparams.pop("net_arch")],
         "history_hidden_size": hyperparams.pop("history_hidden_size"),
+        "history_chunk_size": hyperparams.pop("history_chunk_size"),
     }
     return hyperparams
 
@@ -62,6 +63,8 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCH)),
         "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
+        # Window steps per GRU step; every sampled history_length is at least 5
+        "history_chunk_size": trial.suggest_categorical("history_chunk_size", [1, 3, 5]),
         # Weight of the future head's auxiliary loss
         "future_coef": trial.suggest_float("future_coef", 0.01, 10.0, log=True),
     }
