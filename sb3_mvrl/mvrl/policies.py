@@ -487,7 +487,7 @@ class MultiViewPolicy(BasePolicy):
             self.critic.train(mode)
         else:
             # SB3's loop switches modes twice per env step, and nn.Module.train walks the module tree each time
-            # (about 0.15 ms here): with no train() override anywhere, setting the flags directly is the same
+            # (about 0.3 ms per switch here): with no train() override anywhere, setting the flags directly is the same
             for module in self._mode_modules:
                 module.__dict__["training"] = mode
         self.training = mode
