@@ -25,6 +25,12 @@ def filled_buffer(counting_env_fn, ratio: float, size: int = 200, n_envs: int = 
     return buffer
 
 
+def small_mvrl(env, history_length: int = 3, **kwargs) -> MVRL:
+    """An MVRL with a tiny policy, quick to cluster; ``kwargs`` override the short schedule."""
+    schedule = {"learning_starts": 20, "batch_size": 16, **kwargs}
+    return MVRL("MlpMultiViewPolicy", env, history_length=history_length, policy_kwargs=SMALL_POLICY, **schedule)
+
+
 def imbalanced_labels(n: int) -> np.ndarray:
     # 80% / 15% / 5%: a uniform batch is far from balanced
     return np.repeat([0, 1, 2], [int(0.8 * n), int(0.15 * n), n - int(0.8 * n) - int(0.15 * n)])[np.random.permutation(n)]
@@ -95,8 +101,7 @@ def test_bad_labels_and_ratio(counting_env_fn):
 
 def test_mvrl_clusters_on_schedule_and_logs(tmp_path, counting_env_fn):
     env = make_vec_env(counting_env_fn, n_envs=2, seed=0)
-    model = MVRL(
-        "MlpMultiViewPolicy",
+    model = small_mvrl(
         env,
         history_length=4,
         learning_starts=50,
@@ -104,7 +109,6 @@ def test_mvrl_clusters_on_schedule_and_logs(tmp_path, counting_env_fn):
         cluster_freq=100,
         cluster_sample_ratio=0.5,
         batch_size_growth=True,
-        policy_kwargs=SMALL_POLICY,
         seed=0,
     )
     model.set_logger(configure(str(tmp_path), ["csv"]))
@@ -130,18 +134,10 @@ def test_mvrl_clusters_on_schedule_and_logs(tmp_path, counting_env_fn):
 
 def test_labels_survive_replay_buffer_save_load(tmp_path, counting_env_fn):
     env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
-    kwargs = dict(
-        history_length=3,
-        learning_starts=20,
-        batch_size=16,
-        cluster_freq=60,
-        cluster_sample_ratio=0.5,
-        policy_kwargs=SMALL_POLICY,
-    )
-    model = MVRL("MlpMultiViewPolicy", env, **kwargs)
+    model = small_mvrl(env, cluster_freq=60, cluster_sample_ratio=0.5)
     model.learn(80)
     model.save_replay_buffer(tmp_path / "buffer")
-    other = MVRL("MlpMultiViewPolicy", env, **kwargs)
+    other = small_mvrl(env, cluster_freq=60, cluster_sample_ratio=0.5)
     other.load_replay_buffer(tmp_path / "buffer")
     np.testing.assert_array_equal(other.replay_buffer.labels, model.replay_buffer.labels)
     assert (model.replay_buffer.labels >= 0).sum() == 60
@@ -151,15 +147,7 @@ def test_labels_survive_replay_buffer_save_load(tmp_path, counting_env_fn):
 
 def test_clustering_schedule_restarts_with_learn(counting_env_fn):
     env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
-    model = MVRL(
-        "MlpMultiViewPolicy",
-        env,
-        history_length=3,
-        learning_starts=20,
-        batch_size=16,
-        cluster_freq=30,
-        policy_kwargs=SMALL_POLICY,
-    )
+    model = small_mvrl(env, cluster_freq=30)
     model.learn(90)
     assert model._n_clusterings == 3
     model.learn(90)  # reset_num_timesteps=True: the schedule starts again
@@ -177,12 +165,12 @@ def test_buffer_reset_forgets_labels(counting_env_fn):
 
 def test_loaded_buffer_samples_with_the_model_ratio(tmp_path, counting_env_fn):
     env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
-    model = MVRL("MlpMultiViewPolicy", env, history_length=3, cluster_sample_ratio=0.5, policy_kwargs=SMALL_POLICY)
+    model = small_mvrl(env, cluster_sample_ratio=0.5)
     model.save_replay_buffer(tmp_path / "buffer")
-    other = MVRL("MlpMultiViewPolicy", env, history_length=3, cluster_sample_ratio=0.0, policy_kwargs=SMALL_POLICY)
+    other = small_mvrl(env, cluster_sample_ratio=0.0)
     other.load_replay_buffer(tmp_path / "buffer")
     assert other.replay_buffer.cluster_sample_ratio == 0.0
-    mismatched = MVRL("MlpMultiViewPolicy", env, history_length=4, policy_kwargs=SMALL_POLICY)
+    mismatched = small_mvrl(env, history_length=4)
     with pytest.raises(ValueError, match="history_length=3"):
         mismatched.load_replay_buffer(tmp_path / "buffer")
 
