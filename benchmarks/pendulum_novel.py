@@ -12,6 +12,7 @@ stopped and started again.
 """
 
 import argparse
+import copy
 import json
 import tempfile
 import time
@@ -57,9 +58,10 @@ def run(variant: str, seed: int, steps: int, eval_freq: int) -> dict[str, Any]:
     eval_env = make_vec_env("PendulumNoVel-v1", n_envs=1, seed=10_000 + seed, wrapper_class=wrapper)
     if variant in BASELINES:
         algo, overrides = BASELINES[variant]
-        model = algo("MlpPolicy", env, seed=seed, gamma=0.98, learning_starts=10_000, **overrides)
+        # A copy: SB3 writes into policy_kwargs (SAC adds use_sde), which would leak into the next baseline
+        model = algo("MlpPolicy", env, seed=seed, gamma=0.98, learning_starts=10_000, **copy.deepcopy(overrides))
     else:
-        kwargs: dict[str, Any] = {"gamma": 0.98, "learning_starts": 10_000, **VARIANTS[variant]}
+        kwargs: dict[str, Any] = {"gamma": 0.98, "learning_starts": 10_000, **copy.deepcopy(VARIANTS[variant])}
         model = MVRL("MlpMultiViewPolicy", env, seed=seed, **kwargs)
     start = time.time()
     with tempfile.TemporaryDirectory() as log_path:

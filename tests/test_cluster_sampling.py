@@ -187,3 +187,11 @@ def test_loaded_buffer_samples_with_the_model_ratio(tmp_path, counting_env_fn):
 def test_bad_clustering_and_update_settings_raise_at_construction(kwargs, match):
     with pytest.raises(ValueError, match=match):
         MVRL("MlpMultiViewPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_clustering_waits_for_as_many_transitions_as_clusters(counting_env_fn):
+    model = small_mvrl(make_vec_env(counting_env_fn, n_envs=1, seed=0), cluster_freq=2, learning_starts=5)
+    model.learn(10)
+    # Due at step 2 with only 2 stored transitions for 3 clusters: it runs at step 3, then at 5, 7 and 9
+    assert model._n_clusterings == 4
+    assert (model.replay_buffer.labels[:9] >= 0).all()

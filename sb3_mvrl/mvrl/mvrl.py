@@ -278,7 +278,7 @@ class MVRL(OffPolicyAlgorithm):
         infos: list[dict[str, Any]],
     ) -> None:
         assert self._history is not None
-        # The window gets exactly what the buffer stores: the observation acted on and the scaled action
+        # The window gets the observation acted on (normalised, as the buffer's samples are) and the scaled action stored
         self._history = push_history(self._history, self._last_obs, buffer_action)  # type: ignore[arg-type]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._history = reset_history(self._history, dones)
@@ -302,7 +302,9 @@ class MVRL(OffPolicyAlgorithm):
         self.replay_buffer.cluster_sample_ratio = self.cluster_sample_ratio
 
     def _on_step(self) -> None:
-        if self.cluster_sample_ratio > 0 and self.num_timesteps - self._last_clustering_step >= self.cluster_freq:
+        due = self.num_timesteps - self._last_clustering_step >= self.cluster_freq
+        # k-means needs at least n_clusters transitions; until then the schedule waits
+        if self.cluster_sample_ratio > 0 and due and self.replay_buffer.size() * self.n_envs >= self.n_clusters:
             self._last_clustering_step = self.num_timesteps
             self.cluster_replay_buffer()
 
