@@ -6,11 +6,12 @@ import socket
 from typing import Any
 
 import optuna
+from rl_zoo3.hyperparams_opt import convert_offpolicy_params
 
 from sb3_mvrl.mvrl import MVRL
 
-# Same names and sizes as the RL Zoo's off-policy samplers, so studies of MVRL and TD3 read alike
-NET_ARCH: dict[str, list[int]] = {"small": [64, 64], "medium": [256, 256], "big": [400, 300]}
+# Names of the RL Zoo's off-policy net sizes (small [64, 64], medium [256, 256], big [400, 300])
+NET_ARCH_NAMES = ["small", "medium", "big"]
 
 
 def worker_name() -> str:
@@ -31,13 +32,10 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     :return: keyword arguments for ``MVRL``
     """
     hyperparams = dict(sampled_params)
-    hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
-    hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
-    hyperparams["policy_kwargs"] = {
-        "net_arch": NET_ARCH[hyperparams.pop("net_arch")],
-        "history_hidden_size": hyperparams.pop("history_hidden_size"),
-        "history_chunk_size": hyperparams.pop("history_chunk_size"),
-    }
+    history_kwargs = {name: hyperparams.pop(name) for name in ("history_hidden_size", "history_chunk_size")}
+    # gamma, batch size and net_arch names as for the RL Zoo's own off-policy algorithms
+    hyperparams = convert_offpolicy_params(hyperparams)
+    hyperparams["policy_kwargs"].update(history_kwargs)
     return hyperparams
 
 
@@ -61,7 +59,7 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "batch_size_pow": trial.suggest_int("batch_size_pow", 6, 9),
         "tau": trial.suggest_float("tau", 0.001, 0.08, log=True),
         "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True),
-        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCH)),
+        "net_arch": trial.suggest_categorical("net_arch", NET_ARCH_NAMES),
         "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
         # Window steps per GRU step; every sampled history_length is at least 5
         "history_chunk_size": trial.suggest_categorical("history_chunk_size", [1, 3, 5]),
