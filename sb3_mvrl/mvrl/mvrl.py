@@ -261,9 +261,7 @@ class MVRL(OffPolicyAlgorithm):
             assert self._last_obs is not None and self._history is not None, "self._last_obs was not set"
             # predict() without its checks and mode switch (no layer of the policy depends on the mode)
             obs_tensor, _ = self.policy.obs_to_tensor(self._last_obs)
-            with th.no_grad():
-                scaled_action = self.policy.scaled_action(obs_tensor, self._history).cpu().numpy()  # type: ignore[arg-type]
-            scaled_action = scaled_action.reshape(n_envs, *self.action_space.shape)  # type: ignore[misc]
+            scaled_action = self.policy.act(obs_tensor, self._history)  # type: ignore[arg-type]
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action

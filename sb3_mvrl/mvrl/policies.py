@@ -433,6 +433,18 @@ class MultiViewPolicy(BasePolicy):
         history = [th.as_tensor(array, device=self.device) for array in state]
         return self.actor(self.actor_features(observation.float(), *history))
 
+    def act(self, observation: th.Tensor, state: HistoryState) -> np.ndarray:
+        """
+        The actor's actions in [-1, 1] as an array, without gradient: what :meth:`predict` and MVRL's
+        training loop both act on.
+
+        :param observation: (n_envs, obs_dim) tensor
+        :param state: the windows that end at the previous step
+        :return: (n_envs, *action_shape) array
+        """
+        with th.no_grad():
+            return self.scaled_action(observation, state).cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc]
+
     def _check_state(self, state: tuple[np.ndarray, ...], n_envs: int) -> HistoryState:
         n, obs_shape = self.history_length, self.observation_space.shape
         shapes = ((n_envs, n, *obs_shape), (n_envs, n, self.action_dim), (n_envs, n))  # type: ignore[misc]
@@ -468,8 +480,7 @@ class MultiViewPolicy(BasePolicy):
         history = self.initial_state(n_envs) if state is None else self._check_state(state, n_envs)
         if episode_start is not None:
             history = reset_history(history, episode_start)
-        with th.no_grad():
-            scaled_actions = self.scaled_action(obs_tensor, history).cpu().numpy().reshape((-1, *self.action_space.shape))
+        scaled_actions = self.act(obs_tensor, history)
         actions = self.unscale_action(scaled_actions)
         next_state = push_history(history, obs_tensor.cpu().numpy(), scaled_actions)
         if not vectorized_env:
@@ -486,8 +497,8 @@ class MultiViewPolicy(BasePolicy):
             self.actor.train(mode)
             self.critic.train(mode)
         else:
-            # SB3's loop switches modes twice per env step, and nn.Module.train walks the module tree each time
-            # (about 0.3 ms per switch here): with no train() override anywhere, setting the flags directly is the same
+            # SB3's loop switches modes twice per env step, and nn.Module.train walks the module tree each time:
+            # with no train() override anywhere, setting the flags directly is the same and cheaper
             for module in self._mode_modules:
                 module.__dict__["training"] = mode
         self.training = mode
