@@ -11,12 +11,12 @@ Training time per step is measured on the same model for ``--train-steps`` steps
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 import torch as th
+from results_io import append_result, machine
 
 from sb3_mvrl import MVRL
 
@@ -65,7 +65,7 @@ def main() -> None:
             "env": args.env,
             "transitions": size,
             "threads": args.threads,
-            "machine": f"{platform.machine()} {platform.processor() or platform.platform()}",
+            "machine": machine(),
             "cluster_seconds": round(cluster_seconds, 2),
             "train_seconds_per_step": round(train_seconds_per_step, 4),
             "cluster_share_of_wall_time": round(
@@ -75,8 +75,7 @@ def main() -> None:
         }
         print(json.dumps(result), flush=True)
         if args.out is not None:
-            with args.out.open("a") as file:
-                file.write(json.dumps(result) + "\n")
+            append_result(args.out, result)
 
 
 if __name__ == "__main__":

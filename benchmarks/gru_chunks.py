@@ -11,13 +11,13 @@ online encoder).
 
 import argparse
 import json
-import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch as th
+from results_io import append_result, machine
 from torch import nn
 
 
@@ -77,12 +77,11 @@ def main() -> None:
         "hidden_size": args.hidden_size,
         "batch_size": args.batch_size,
         "threads": args.threads,
-        "machine": f"{platform.machine()} {platform.processor() or platform.platform()}",
+        "machine": machine(),
         "rows": rows,
     }
     if args.out is not None:
-        with args.out.open("a") as file:
-            file.write(json.dumps(result) + "\n")
+        append_result(args.out, result)
 
 
 if __name__ == "__main__":

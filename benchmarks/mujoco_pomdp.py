@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from results_io import append_result
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -102,8 +103,7 @@ def main() -> None:
         row = run(algo, env, seed, args)
         with lock:
             rows.append(row)
-            with args.out.open("a") as file:
-                file.write(json.dumps(row) + "\n")
+            append_result(args.out, row)
         print(f"{env} {algo} seed {seed}: final {row['final']:.1f} in {row['seconds']:.0f} s", flush=True)
 
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import rl_zoo3.import_envs  # noqa: F401  (registers PendulumNoVel-v1)
 import torch as th
+from results_io import append_result
 from rl_zoo3.wrappers import HistoryWrapper
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import EvalCallback
@@ -103,8 +104,7 @@ def main() -> None:
                 continue
             result = run(variant, seed, args.steps, args.eval_freq)
             print(f"{variant}, seed {seed}: final {result['final']:.1f}, evaluations {result['evaluations']}", flush=True)
-            with args.out.open("a") as file:
-                file.write(json.dumps(result) + "\n")
+            append_result(args.out, result)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ step and one gradient step each).
 
 import argparse
 import json
-import platform
 import subprocess
 import time
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from results_io import append_result, machine
 from stable_baselines3 import TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
@@ -81,7 +81,7 @@ def main() -> None:
         "net_arch": args.net_arch,
         "batch_size": args.batch_size,
         "mvrl_kwargs": args.mvrl_kwargs,
-        "machine": f"{platform.machine()} {platform.processor() or platform.platform()}",
+        "machine": machine(),
         "code": code_version(),
         "s_per_1000_steps": {name: round(float(np.median(values)), 2) for name, values in seconds.items()},
         "all_chunks": {name: [round(v, 2) for v in values] for name, values in seconds.items()},
@@ -92,8 +92,7 @@ def main() -> None:
         result[f"throughput_ratio_mvrl_over_{reference}"] = round(ratio, 3)
     print(json.dumps(result, indent=2))
     if args.out is not None:
-        with args.out.open("a") as file:
-            file.write(json.dumps(result) + "\n")
+        append_result(args.out, result)
 
 
 if __name__ == "__main__":
