@@ -118,6 +118,7 @@ def test_mvrl_clusters_on_schedule_and_logs(tmp_path, counting_env_fn):
     labels = model.replay_buffer.labels[: model.replay_buffer.size()]
     # Transitions added after the last clustering (steps 300..340 -> 20 slots) are unlabelled
     assert (labels == -1).sum() == 2 * 20 and set(np.unique(labels[labels >= 0])) <= {0, 1, 2}
+    model.logger.close()
     log = pd.read_csv(tmp_path / "progress.csv")
     for key in (
         "cluster/size_0",
