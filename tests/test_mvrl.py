@@ -151,7 +151,7 @@ def test_views_and_sharing_ablations(views, share):
     extractor = model.critic.features_extractor
     assert extractor.views == views
     assert hasattr(extractor, "history_gru") == ("history" in views)
-    assert hasattr(extractor, "future_head") == ("future" in views)
+    assert (extractor.future_head is not None) == ("future" in views)
     assert (model.actor.features_extractor is None) == share
     before = [p.detach().clone() for p in model.critic.features_extractor.parameters()]
     model.learning_starts = 40

@@ -3,6 +3,7 @@
 import io
 import pathlib
 import time
+import warnings
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -14,12 +15,20 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import FloatSchedule
 from torch.nn import functional as F
 
 from sb3_mvrl.common.buffers import MultiViewReplayBuffer
 from sb3_mvrl.common.clustering import MultiViewKMeans
 from sb3_mvrl.common.history import HistoryState, push_history, reset_history
-from sb3_mvrl.mvrl.policies import MlpMultiViewPolicy, MultiViewActor, MultiViewCritic, MultiViewPolicy, check_spaces
+from sb3_mvrl.mvrl.policies import (
+    MlpMultiViewPolicy,
+    MultiViewActor,
+    MultiViewCritic,
+    MultiViewPolicy,
+    check_spaces,
+    future_loss,
+)
 
 SelfMVRL = TypeVar("SelfMVRL", bound="MVRL")
 
@@ -39,7 +48,8 @@ class MVRL(OffPolicyAlgorithm):
     standard deviation ``exploration_noise=0.1`` when no ``action_noise`` is given.
 
     Every ``cluster_freq`` steps the stored transitions are clustered by multi-view k-means over their three
-    view embeddings (history encoding, present encoding with the action, future embedding), and from then
+    views, as the paper defines them: the history encoding of the window, the present encoding of o_t with
+    the action a_t, and the present encoding of the stored next observation o_{t+1} with the reward r_t. From then
     on a share ``cluster_sample_ratio`` of every batch is drawn evenly across the clusters, the rest
     uniformly. The paper instead copies up to N / (2k) transitions per cluster into a second buffer and
     samples whole batches from it on a fraction i / (2i + 16) of the updates (i = min(t // 1e5, 5)): about
@@ -51,6 +61,9 @@ class MVRL(OffPolicyAlgorithm):
     :param policy: The policy model to use (``"MlpMultiViewPolicy"`` or a ``MultiViewPolicy`` subclass)
     :param env: The environment to learn from (if registered in Gym, can be str)
     :param learning_rate: learning rate for Adam, the same for actor and critic; can be a schedule
+    :param history_learning_rate: learning rate of the history encoder (GRU and its LayerNorm), in actor and
+        critic; can be a schedule; None: ``learning_rate``. A recurrent encoder often needs a smaller one than
+        the MLP heads, or its fast-changing output destabilises them (RESeL, Luo et al. 2024)
     :param buffer_size: size of the replay buffer
     :param learning_starts: how many steps of the model to collect transitions for before learning starts
     :param batch_size: Minibatch size for each gradient update
@@ -97,6 +110,7 @@ class MVRL(OffPolicyAlgorithm):
         policy: str | type[MultiViewPolicy],
         env: GymEnv | str,
         learning_rate: float | Schedule = 3e-4,
+        history_learning_rate: float | Schedule | None = None,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
         batch_size: int = 256,
@@ -191,6 +205,7 @@ class MVRL(OffPolicyAlgorithm):
         # A model built from an env id gets that env back on a plain MVRL.load(path) (see load)
         self.env_id = env if isinstance(env, str) else None
         self.history_length = history_length
+        self.history_learning_rate = history_learning_rate
         self.exploration_noise = exploration_noise
         self.policy_delay = policy_delay
         self.target_noise_clip = target_noise_clip
@@ -214,6 +229,9 @@ class MVRL(OffPolicyAlgorithm):
         # The model's value wins over one saved with the model (e.g. MVRL.load(..., cluster_sample_ratio=0))
         self.replay_buffer_kwargs["cluster_sample_ratio"] = self.cluster_sample_ratio
         super()._setup_model()
+        self.history_lr_schedule = (
+            self.lr_schedule if self.history_learning_rate is None else FloatSchedule(self.history_learning_rate)
+        )
         if self.action_noise is None and self.exploration_noise > 0:
             assert isinstance(self.action_space, spaces.Box)
             action_dim = int(np.prod(self.action_space.shape))
@@ -242,6 +260,16 @@ class MVRL(OffPolicyAlgorithm):
         if reset_num_timesteps:
             self._last_clustering_step = 0
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        # SB3 has turned total_timesteps into the step at which this call ends
+        if self.cluster_sample_ratio > 0 and self._last_clustering_step + self.cluster_freq > self._total_timesteps:
+            first = self._last_clustering_step + self.cluster_freq
+            warnings.warn(
+                f"Clustering is on (cluster_sample_ratio={self.cluster_sample_ratio}) but learn() ends at step "
+                f"{self._total_timesteps}, before the first clustering at step {first}: every batch is sampled "
+                "uniformly. Lower cluster_freq (e.g. total_timesteps / 10) or pass cluster_sample_ratio=0 to turn "
+                "clustering off.",
+                stacklevel=4,
+            )
         if envs_reset or self._history is None:
             # The envs were reset: every env starts a new episode, in the windows and in the buffer
             self._history = self.policy.initial_state(self.n_envs)
@@ -309,24 +337,24 @@ class MVRL(OffPolicyAlgorithm):
     @th.no_grad()
     def clustering_views(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> list[th.Tensor]:
         """
-        The three view embeddings of stored transitions, by the critic's encoder: history encoding, present
-        encoding with the action, future embedding. A view switched off in the policy is replaced by its raw
-        input (no history view: none; no present view: the observation; no future view: next observation and
-        reward).
+        The three views of stored transitions, embedded by the critic's encoder: the history encoding of the
+        window (left out without a history view), the present encoding of the observation joined with the
+        action, and the present encoding of the stored next observation joined with the reward. Without a
+        present view, observations enter raw.
 
         :param batch_inds: buffer slots
         :param env_indices: env columns
-        :return: one (batch, dim) tensor per view
+        :return: one (batch, dim) tensor per view, in the order history, present, future
         """
         self.policy.set_training_mode(False)
         data = self.replay_buffer.get_samples(batch_inds, env_indices, env=self._vec_normalize_env)
         extractor = self.critic.features_extractor
-        embeddings = extractor.encode_views(
-            data.observations, data.history_observations, data.history_actions, data.history_mask
-        )
-        views = [embeddings["history"]] if "history" in embeddings else []
-        views.append(th.cat([embeddings.get("present", data.observations), data.actions], dim=1))
-        views.append(embeddings["future"] if "future" in embeddings else th.cat([data.next_observations, data.rewards], dim=1))
+        views = []
+        if "history" in self.policy.views:
+            window = (data.history_observations, data.history_actions, data.history_mask)
+            views.append(extractor.encode_views(data.observations, *window)["history"])
+        views.append(th.cat([extractor.encode_observation(data.observations), data.actions], dim=1))
+        views.append(th.cat([extractor.encode_observation(data.next_observations), data.rewards], dim=1))
         return views
 
     def cluster_replay_buffer(self, chunk_size: int = 8192) -> None:
@@ -382,7 +410,6 @@ class MVRL(OffPolicyAlgorithm):
             batch_size = min(batch_size * (self._n_clusterings + 8) // 8, 4 * batch_size)
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        use_future = "future" in self.policy.views
         shared = self.actor.features_extractor is None
         actor_losses, critic_losses, future_losses = [], [], []
         for _ in range(gradient_steps):
@@ -415,10 +442,11 @@ class MVRL(OffPolicyAlgorithm):
             critic_loss = sum(F.mse_loss(q, target_q_values) for q in self.critic(features, data.actions))
             assert isinstance(critic_loss, th.Tensor)
             loss = critic_loss
-            if use_future:
-                future_loss = self.critic.features_extractor.future_loss(features, data.next_observations, data.rewards)
-                future_losses.append(future_loss.item())
-                loss = loss + self.future_coef * future_loss
+            prediction = self.critic.future_prediction(features, data.actions)
+            if prediction is not None:
+                critic_future_loss = future_loss(prediction, data.next_observations, data.rewards)
+                future_losses.append(critic_future_loss.item())
+                loss = loss + self.future_coef * critic_future_loss
             critic_losses.append(critic_loss.item())
             self.critic.optimizer.zero_grad()
             loss.backward()
@@ -431,12 +459,14 @@ class MVRL(OffPolicyAlgorithm):
                 actor_features = critic_features if shared else self.policy.actor_features(*current)
                 actor_loss = -self.critic.q1_forward(critic_features, self.actor(actor_features)).mean()
                 actor_losses.append(actor_loss.item())
-                if use_future and not shared:
-                    extractor = self.actor.features_extractor
-                    assert extractor is not None
-                    actor_loss = actor_loss + self.future_coef * extractor.future_loss(
-                        actor_features, data.next_observations, data.rewards
-                    )
+                if not shared:
+                    # The actor's own encoder learns the action-free future head, if it has one
+                    assert self.actor.features_extractor is not None
+                    actor_prediction = self.actor.features_extractor.future_prediction(actor_features)
+                    if actor_prediction is not None:
+                        actor_loss = actor_loss + self.future_coef * future_loss(
+                            actor_prediction, data.next_observations, data.rewards
+                        )
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()
                 self.actor.optimizer.step()
@@ -451,6 +481,21 @@ class MVRL(OffPolicyAlgorithm):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if len(future_losses) > 0:
             self.logger.record("train/future_loss", np.mean(future_losses))
+
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        """
+        Set the learning rates from their schedules: ``learning_rate`` everywhere, then ``history_learning_rate``
+        on the history encoder's parameter groups.
+
+        :param optimizers: the optimizers to update
+        """
+        super()._update_learning_rate(optimizers)
+        history_lr = self.history_lr_schedule(self._current_progress_remaining)
+        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+            for group in optimizer.param_groups:
+                if group.get("name") == "history":
+                    group["lr"] = history_lr
+        self.logger.record("train/history_learning_rate", history_lr)
 
     def learn(
         self: SelfMVRL,

@@ -18,6 +18,31 @@ from sb3_mvrl.common.history import HistoryState, empty_history, push_history, r
 VIEWS = ("history", "present", "future")
 
 
+def make_future_head(input_dim: int, future_dim: int, obs_dim: int, activation_fn: type[nn.Module]) -> nn.Sequential:
+    """
+    The future head: an embedding of its input and a linear prediction of (next observation, reward) from it.
+
+    :param input_dim: width of the input
+    :param future_dim: width of the embedding
+    :param obs_dim: dimension of the observation
+    :param activation_fn: activation function
+    :return: a module mapping (batch, input_dim) to the (batch, obs_dim + 1) prediction
+    """
+    return nn.Sequential(nn.Linear(input_dim, future_dim), activation_fn(), nn.Linear(future_dim, obs_dim + 1))
+
+
+def future_loss(prediction: th.Tensor, next_observations: th.Tensor, rewards: th.Tensor) -> th.Tensor:
+    """
+    Auxiliary loss of a future head: squared error of the predicted next observation and reward.
+
+    :param prediction: (batch, obs_dim + 1), the next observation then the reward
+    :param next_observations: (batch, obs_dim)
+    :param rewards: (batch, 1)
+    :return: the scalar loss
+    """
+    return F.mse_loss(prediction[:, :-1], next_observations.flatten(1)) + F.mse_loss(prediction[:, -1:], rewards)
+
+
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
     """
     Raise a ``ValueError`` that names the fix when the spaces do not suit ``MlpMultiViewPolicy``.
@@ -56,10 +81,12 @@ class MultiViewExtractor(nn.Module):
       oldest end to a whole number of chunks; a chunk longer than the window reads it in one GRU step.
       With ``history_grad_steps=k`` gradients flow back through the chunks that hold the last k steps only
       (truncated backpropagation through time): the features are the same, the backward pass is cheaper.
+      The LayerNorm's gain starts at ``history_gain``: below 1 the history view starts near closed and opens
+      as far as the losses find it useful, instead of entering the heads at unit scale however little it carries.
     - present: an MLP over the current observation.
-    - future: an embedding of (history, present) from which a linear head predicts the next observation
-      and the reward; it is trained by the auxiliary loss :meth:`future_loss`, and the prediction is the
-      last ``obs_dim + 1`` features. The embedding is the future view used for clustering.
+    - future (unless ``future_action``, where the critic holds the future head): a head on (history, present)
+      that predicts the next observation and the reward, trained by :func:`future_loss`; the prediction is
+      the last ``obs_dim + 1`` features.
 
     :param observation_space: flat Box observation space
     :param action_space: Box action space
@@ -69,6 +96,8 @@ class MultiViewExtractor(nn.Module):
     :param history_grad_steps: number of last window steps that gradients flow through (None: all)
     :param present_dim: output width of the present MLP
     :param future_dim: width of the future embedding
+    :param future_action: the future head conditions on the action and lives in the critic, not here
+    :param history_gain: initial gain of the history features' LayerNorm
     :param activation_fn: activation function
     """
 
@@ -82,6 +111,8 @@ class MultiViewExtractor(nn.Module):
         history_grad_steps: int | None = None,
         present_dim: int = 32,
         future_dim: int = 32,
+        future_action: bool = False,
+        history_gain: float = 1.0,
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
         super().__init__()
@@ -105,13 +136,14 @@ class MultiViewExtractor(nn.Module):
             self.history_chunk_size = history_chunk_size
             self.history_grad_steps = history_grad_steps
             self.history_norm = nn.LayerNorm(history_hidden_size)
+            nn.init.constant_(self.history_norm.weight, history_gain)
             features_dim += history_hidden_size
         if "present" in self.views:
             self.present_net = nn.Sequential(nn.Linear(self.obs_dim, present_dim), activation_fn())
             features_dim += present_dim
-        if "future" in self.views:
-            self.future_net = nn.Sequential(nn.Linear(features_dim, future_dim), activation_fn())
-            self.future_head = nn.Linear(future_dim, self.obs_dim + 1)
+        self.future_head: nn.Module | None = None
+        if "future" in self.views and not future_action:
+            self.future_head = make_future_head(features_dim, future_dim, self.obs_dim, activation_fn)
             features_dim += self.obs_dim + 1
         self.features_dim = features_dim
 
@@ -129,7 +161,7 @@ class MultiViewExtractor(nn.Module):
         :param history_observations: (batch, n, obs_dim)
         :param history_actions: (batch, n, action_dim)
         :param history_mask: (batch, n)
-        :return: one (batch, dim) tensor per view, keyed by view name
+        :return: the ``history`` and ``present`` embeddings that the views in use have, keyed by view name
         """
         embeddings: dict[str, th.Tensor] = {}
         if "history" in self.views:
@@ -150,9 +182,33 @@ class MultiViewExtractor(nn.Module):
             embeddings["history"] = self.history_norm(last_hidden[-1])
         if "present" in self.views:
             embeddings["present"] = self.present_net(observations.flatten(1))
-        if "future" in self.views:
-            embeddings["future"] = self.future_net(th.cat(list(embeddings.values()), dim=-1))
         return embeddings
+
+    def encode_observation(self, observations: th.Tensor) -> th.Tensor:
+        """
+        The present encoding of observations, or the observations themselves without a present view: what
+        clustering compares both the current and the stored next observation by.
+
+        :param observations: (batch, obs_dim)
+        :return: (batch, dim)
+        """
+        observations = observations.flatten(1)
+        return self.present_net(observations) if "present" in self.views else observations
+
+    def history_parameters(self) -> list[nn.Parameter]:
+        """The history encoder's parameters (GRU and LayerNorm): the ones ``history_learning_rate`` applies to."""
+        if "history" not in self.views:
+            return []
+        return [*self.history_gru.parameters(), *self.history_norm.parameters()]
+
+    def future_prediction(self, features: th.Tensor) -> th.Tensor | None:
+        """
+        The predicted (next observation, reward) within the features, if this encoder has the future head.
+
+        :param features: output of :meth:`forward`
+        :return: (batch, obs_dim + 1), or None
+        """
+        return None if self.future_head is None else features[:, -(self.obs_dim + 1) :]
 
     def forward(
         self,
@@ -162,22 +218,10 @@ class MultiViewExtractor(nn.Module):
         history_mask: th.Tensor,
     ) -> th.Tensor:
         embeddings = self.encode_views(observations, history_observations, history_actions, history_mask)
-        parts = [embeddings[view] for view in ("history", "present") if view in embeddings]
-        if "future" in embeddings:
-            parts.append(self.future_head(embeddings["future"]))
-        return th.cat(parts, dim=-1)
-
-    def future_loss(self, features: th.Tensor, next_observations: th.Tensor, rewards: th.Tensor) -> th.Tensor:
-        """
-        Auxiliary loss of the future head: squared error of the predicted next observation and reward.
-
-        :param features: output of :meth:`forward`
-        :param next_observations: (batch, obs_dim)
-        :param rewards: (batch, 1)
-        :return: the scalar loss
-        """
-        prediction = features[:, -(self.obs_dim + 1) :]
-        return F.mse_loss(prediction[:, :-1], next_observations.flatten(1)) + F.mse_loss(prediction[:, -1:], rewards)
+        features = th.cat(list(embeddings.values()), dim=-1)
+        if self.future_head is not None:
+            features = th.cat([features, self.future_head(features)], dim=-1)
+        return features
 
 
 class MultiViewActor(nn.Module):
@@ -211,11 +255,16 @@ class MultiViewCritic(nn.Module):
     """
     Twin (or more) Q-networks over the same multi-view features and the action.
 
+    With ``future_dim`` set, the critic holds an action-aware future head (as TD7's state-action embedding):
+    it predicts (next observation, reward) from the features and the action, and the Q-networks read that
+    prediction too.
+
     :param features_extractor: the critic's encoder
     :param action_dim: dimension of the action
     :param net_arch: hidden layer sizes of each Q-network
     :param activation_fn: activation function
     :param n_critics: number of Q-networks
+    :param future_dim: width of the action-aware future head's embedding (None: no such head)
     """
 
     def __init__(
@@ -225,21 +274,45 @@ class MultiViewCritic(nn.Module):
         net_arch: list[int],
         activation_fn: type[nn.Module],
         n_critics: int = 2,
+        future_dim: int | None = None,
     ):
         super().__init__()
         self.features_extractor = features_extractor
         input_dim = features_extractor.features_dim + action_dim
+        self.future_head: nn.Module | None = None
+        if future_dim is not None:
+            obs_dim = features_extractor.obs_dim
+            self.future_head = make_future_head(input_dim, future_dim, obs_dim, activation_fn)
+            input_dim += obs_dim + 1
         self.q_networks = nn.ModuleList(
             [nn.Sequential(*create_mlp(input_dim, 1, net_arch, activation_fn)) for _ in range(n_critics)]
         )
 
+    def _q_input(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        q_input = th.cat([features, actions], dim=1)
+        if self.future_head is not None:
+            q_input = th.cat([q_input, self.future_head(q_input)], dim=1)
+        return q_input
+
     def forward(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        qvalue_input = th.cat([features, actions], dim=1)
-        return tuple(q_net(qvalue_input) for q_net in self.q_networks)
+        q_input = self._q_input(features, actions)
+        return tuple(q_net(q_input) for q_net in self.q_networks)
 
     def q1_forward(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """Only the first Q-network (for the actor loss, as in TD3)."""
-        return self.q_networks[0](th.cat([features, actions], dim=1))
+        return self.q_networks[0](self._q_input(features, actions))
+
+    def future_prediction(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor | None:
+        """
+        The critic's predicted (next observation, reward): its action-aware head's, else its encoder's.
+
+        :param features: the critic encoder's features
+        :param actions: (batch, action_dim)
+        :return: (batch, obs_dim + 1), or None without a future view
+        """
+        if self.future_head is None:
+            return self.features_extractor.future_prediction(features)
+        return self.future_head(th.cat([features, actions], dim=1))
 
 
 class MultiViewPolicy(BasePolicy):
@@ -265,6 +338,11 @@ class MultiViewPolicy(BasePolicy):
     :param history_grad_steps: number of last window steps that gradients flow through (None: all)
     :param present_dim: output width of the present MLP
     :param future_dim: width of the future embedding
+    :param future_action: the future head conditions on the action: it sits in the critic and predicts
+        (next observation, reward) from the critic's features and the action; the actor reads history and
+        present features only. False: one action-free head in the encoder, read by actor and critic
+    :param history_gain: initial gain of the history features' LayerNorm (below 1: the history view starts
+        near closed)
     :param share_features_extractor: whether the actor reads the critic's encoder (see above)
     :param n_critics: number of Q-networks
     :param optimizer_class: the optimizer to use
@@ -291,6 +369,8 @@ class MultiViewPolicy(BasePolicy):
         history_grad_steps: int | None = None,
         present_dim: int = 32,
         future_dim: int = 32,
+        future_action: bool = False,
+        history_gain: float = 1.0,
         share_features_extractor: bool = True,
         n_critics: int = 2,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -326,6 +406,8 @@ class MultiViewPolicy(BasePolicy):
         self.history_grad_steps = history_grad_steps
         self.present_dim = present_dim
         self.future_dim = future_dim
+        self.future_action = future_action
+        self.history_gain = history_gain
         self.share_features_extractor = share_features_extractor
         self.n_critics = n_critics
         self.action_dim = int(np.prod(action_space.shape))
@@ -336,6 +418,8 @@ class MultiViewPolicy(BasePolicy):
             history_grad_steps=history_grad_steps,
             present_dim=present_dim,
             future_dim=future_dim,
+            future_action=future_action,
+            history_gain=history_gain,
             activation_fn=activation_fn,
         )
         self._build(lr_schedule, actor_arch, critic_arch)
@@ -345,8 +429,13 @@ class MultiViewPolicy(BasePolicy):
         return MultiViewExtractor(self.observation_space, self.action_space, **self.extractor_kwargs)  # type: ignore[arg-type]
 
     def _build(self, lr_schedule: Schedule, actor_arch: list[int], critic_arch: list[int]) -> None:
+        critic_future_dim = self.future_dim if self.future_action and "future" in self.views else None
+
         def make_critic() -> MultiViewCritic:
-            return MultiViewCritic(self.make_extractor(), self.action_dim, critic_arch, self.activation_fn, self.n_critics)
+            extractor = self.make_extractor()
+            return MultiViewCritic(
+                extractor, self.action_dim, critic_arch, self.activation_fn, self.n_critics, critic_future_dim
+            )
 
         def make_actor() -> MultiViewActor:
             extractor = None if self.share_features_extractor else self.make_extractor()
@@ -364,11 +453,26 @@ class MultiViewPolicy(BasePolicy):
         plain = all(type(module).train is nn.Module.train for module in modules)
         self._mode_modules: list[nn.Module] | None = modules if plain else None
         self.critic.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            self.param_groups(self.critic), lr=lr_schedule(1), **self.optimizer_kwargs
         )
         self.actor.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            self.param_groups(self.actor), lr=lr_schedule(1), **self.optimizer_kwargs
         )
+
+    @staticmethod
+    def param_groups(module: MultiViewActor | MultiViewCritic) -> list[dict[str, Any]]:
+        """
+        The optimizer's parameter groups of the actor or a critic: the history encoder's parameters in a group
+        named ``"history"`` (MVRL gives it ``history_learning_rate``), every other parameter in the first group.
+
+        :param module: the actor or a critic
+        :return: the groups; the history group is left out when the module has no history encoder
+        """
+        extractor = module.features_extractor
+        history = extractor.history_parameters() if extractor is not None else []
+        history_ids = {id(p) for p in history}
+        others = [p for p in module.parameters() if id(p) not in history_ids]
+        return [{"params": others}, *([{"params": history, "name": "history"}] if history else [])]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -383,6 +487,8 @@ class MultiViewPolicy(BasePolicy):
                 history_grad_steps=self.history_grad_steps,
                 present_dim=self.present_dim,
                 future_dim=self.future_dim,
+                future_action=self.future_action,
+                history_gain=self.history_gain,
                 share_features_extractor=self.share_features_extractor,
                 n_critics=self.n_critics,
                 optimizer_class=self.optimizer_class,
