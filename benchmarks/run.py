@@ -121,7 +121,7 @@ def tuning_jobs() -> list[Job]:
     """
     pendulum = {
         # The published default: cluster_freq 1e5 never clusters within 30k steps
-        "pendulum_v0": {},
+        "pendulum_v0": {"cluster_freq": 100_000},
         "pendulum_cluster": {"cluster_freq": 3_000},
         "pendulum_cluster_off": {"cluster_freq": 3_000, "cluster_sample_ratio": 0.0},
         "pendulum_future_action": {"cluster_freq": 3_000, "policy_kwargs": {"future_action": True}},

@@ -202,6 +202,8 @@ def test_sampler_builds_mvrl(monkeypatch: pytest.MonkeyPatch):
         assert convert_mvrl_params(trial.params) == params
         model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
+        assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]
+        assert model.policy.future_action == trial.params["future_action"]
         assert "cluster_sample_ratio" not in inspect.signature(MVRL).parameters or "cluster_sample_ratio" in trial.params
 
     def with_clustering(policy, env, cluster_sample_ratio: float = 0.5):
@@ -291,7 +293,18 @@ def test_mvrl_budget_matches_td3():
         "gamma": 0.98,
         "buffer_size": 200_000,
         "learning_starts": 10_000,
+        "cluster_freq": 3_000,
     }
+
+
+@pytest.mark.parametrize("env_id", sorted([*SUITE, "default"]))
+def test_mvrl_entries_cluster_within_their_budget(env_id: str):
+    entry = load("mvrl")[env_id]
+    defaults = inspect.signature(MVRL).parameters
+    ratio = entry.get("cluster_sample_ratio", defaults["cluster_sample_ratio"].default)
+    cluster_freq = entry.get("cluster_freq", defaults["cluster_freq"].default)
+    # Clustering on: at least 5 clusterings in the budget (the rule is n_timesteps / 10)
+    assert ratio == 0 or entry["n_timesteps"] // cluster_freq >= 5
 
 
 # Every entry, plus each file's "default" on a task that the file does not list

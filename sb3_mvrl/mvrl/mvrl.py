@@ -161,6 +161,10 @@ class MVRL(OffPolicyAlgorithm):
             raise ValueError(f"n_clusters and cluster_freq must be positive, got {n_clusters} and {cluster_freq}.")
         if policy_delay < 1:
             raise ValueError(f"policy_delay must be at least 1, got {policy_delay}.")
+        if isinstance(history_learning_rate, (int, float)) and history_learning_rate <= 0:
+            raise ValueError(
+                f"history_learning_rate must be positive, got {history_learning_rate}: pass None to use learning_rate."
+            )
         # Bad clustering settings fail now rather than at the first clustering, cluster_freq steps into training
         MultiViewKMeans(n_clusters=n_clusters, **(clustering_kwargs or {})).check_params()
         policy_kwargs = dict(policy_kwargs or {})

@@ -124,6 +124,8 @@ class MultiViewExtractor(nn.Module):
             raise ValueError(f"history_grad_steps must be None (all steps) or at least 1, got {history_grad_steps}.")
         if history_chunk_size < 1:
             raise ValueError(f"history_chunk_size must be at least 1, got {history_chunk_size}.")
+        if history_gain < 0:
+            raise ValueError(f"history_gain must be non-negative (0 starts the history view closed), got {history_gain}.")
         if not {"history", "present"} & set(self.views):
             raise ValueError(f"views must contain 'history' or 'present' (the future head predicts from them), got {views}.")
         self.obs_dim = int(np.prod(observation_space.shape))

@@ -32,7 +32,8 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     :return: keyword arguments for ``MVRL``
     """
     hyperparams = dict(sampled_params)
-    history_kwargs = {name: hyperparams.pop(name) for name in ("history_hidden_size", "history_chunk_size")}
+    names = ("history_hidden_size", "history_chunk_size", "future_action")
+    history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
     # gamma, batch size and net_arch names as for the RL Zoo's own off-policy algorithms
     hyperparams = convert_offpolicy_params(hyperparams)
     hyperparams["policy_kwargs"].update(history_kwargs)
@@ -55,6 +56,8 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     sampled: dict[str, Any] = {
         "history_length": trial.suggest_categorical("history_length", [5, 10, 15, 20, 30]),
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 2e-3, log=True),
+        # The history encoder's own rate (RESeL: a recurrent encoder often needs a smaller one than the heads)
+        "history_learning_rate": trial.suggest_float("history_learning_rate", 1e-5, 2e-3, log=True),
         # From 2**6=64 to 2**9=512
         "batch_size_pow": trial.suggest_int("batch_size_pow", 6, 9),
         "tau": trial.suggest_float("tau", 0.001, 0.08, log=True),
@@ -63,8 +66,9 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
         # Window steps per GRU step; every sampled history_length is at least 5
         "history_chunk_size": trial.suggest_categorical("history_chunk_size", [1, 3, 5]),
-        # Weight of the future head's auxiliary loss
+        # Weight of the future head's auxiliary loss, and whether the head (in the critic) sees the action
         "future_coef": trial.suggest_float("future_coef", 0.01, 10.0, log=True),
+        "future_action": trial.suggest_categorical("future_action", [False, True]),
     }
     if "cluster_sample_ratio" in inspect.signature(MVRL).parameters:
         sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.0, 1.0)

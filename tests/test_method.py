@@ -1,0 +1,233 @@
+"""The method's parts: the clustering views, the action-aware future head, the history learning rate, the schedule."""
+
+import warnings
+
+import numpy as np
+import pytest
+import torch as th
+from sklearn.metrics import adjusted_rand_score
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.utils import LinearSchedule
+
+from sb3_mvrl import MVRL
+from sb3_mvrl.mvrl.policies import MultiViewPolicy, future_loss
+
+SMALL_POLICY = dict(net_arch=[16], history_hidden_size=16, present_dim=16, future_dim=8)
+
+
+def make_model(counting_env_fn, n_envs: int = 1, history_length: int = 5, **kwargs) -> MVRL:
+    env = make_vec_env(counting_env_fn, n_envs=n_envs, seed=0)
+    kwargs.setdefault("policy_kwargs", SMALL_POLICY)
+    model = MVRL("MlpMultiViewPolicy", env, history_length=history_length, buffer_size=4_000, seed=0, **kwargs)
+    # What learn() would set up: clustering and train() log
+    model.set_logger(Logger(None, []))
+    return model
+
+
+def add(model: MVRL, obs, next_obs, action, reward, done) -> None:
+    """One transition per env, as the training loop stores it."""
+    n_envs = model.n_envs
+    model.replay_buffer.add(
+        np.asarray(obs, dtype=np.float32).reshape(n_envs, -1),
+        np.asarray(next_obs, dtype=np.float32).reshape(n_envs, -1),
+        np.asarray(action, dtype=np.float32).reshape(n_envs, -1),
+        np.asarray(reward, dtype=np.float32).reshape(n_envs),
+        np.asarray(done, dtype=bool).reshape(n_envs),
+        [{} for _ in range(n_envs)],
+    )
+
+
+def test_future_view_is_the_stored_future(counting_env_fn):
+    # Two envs, one step each: the same (empty) window, observation and action, different next observation and reward
+    model = make_model(counting_env_fn, n_envs=2)
+    obs, action = np.ones((2, 3)), np.full((2, 2), 0.5)
+    add(model, obs, [[1.0, 2.0, 3.0], [-3.0, 0.0, 7.0]], action, [1.0, -2.0], [False, False])
+    history, present, future = model.clustering_views(np.array([0, 0]), np.array([0, 1]))
+    th.testing.assert_close(history[0], history[1])
+    th.testing.assert_close(present[0], present[1])
+    assert not th.allclose(future[0], future[1])
+    # The future view embeds (next observation, reward) as the present view embeds (observation, action)
+    extractor = model.critic.features_extractor
+    next_obs = th.tensor([[1.0, 2.0, 3.0]])
+    th.testing.assert_close(future[0], th.cat([extractor.encode_observation(next_obs), th.tensor([1.0])[None]], dim=1)[0])
+
+
+def planted_buffer(model: MVRL, kind: str, n_per_cluster: int = 60, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Fill the buffer with three clusters of transitions that differ only in one view: the other views of these
+    transitions share one distribution.
+
+    A window is made of earlier transitions, so clusters that differ only in the history need context steps
+    that differ in the present: with ``history_length=1`` each cluster is one long episode that alternates a
+    context step (observation from the cluster, the previous target in its window) and a target step
+    (everything common, the context step in its window): six groups, three of them planted in the history.
+
+    :return: the true cluster of every stored transition, and a mask of the planted ones (all but the contexts)
+    """
+    rng = np.random.default_rng(seed)
+    centres = 4.0 * np.eye(3)
+    truth, planted = [], []
+
+    def common() -> np.ndarray:
+        return rng.normal(0.0, 0.3, size=3)
+
+    def action() -> np.ndarray:
+        return rng.uniform(-1, 1, size=2)
+
+    if kind == "history":
+        for cluster in range(3):
+            for repeat in range(n_per_cluster):
+                add(model, centres[cluster] + rng.normal(0.0, 0.3, size=3), common(), np.zeros(2), rng.normal(), False)
+                # Quiet targets: a present blob as wide as the clusters would let k-means split it instead
+                add(model, rng.normal(0.0, 0.05, size=3), common(), np.zeros(2), rng.normal(), repeat == n_per_cluster - 1)
+                truth += [cluster] * 2
+                planted += [False, True]
+        return np.array(truth), np.array(planted)
+    clusters = rng.permutation(np.repeat(np.arange(3), n_per_cluster))
+    for step, cluster in enumerate(clusters):
+        centre = centres[cluster] + rng.normal(0.0, 0.3, size=3)
+        # One episode: windows of common observations (the stored next observation is not in a window)
+        last = step == len(clusters) - 1
+        if kind == "future":
+            add(model, common(), centre, action(), rng.normal(), last)
+        else:
+            add(model, centre, common(), action(), rng.normal(), last)
+    return clusters, np.ones(len(clusters), dtype=bool)
+
+
+@pytest.mark.parametrize("kind", ["future", "present", "history"])
+def test_cluster_replay_buffer_recovers_planted_clusters(counting_env_fn, kind):
+    # Planted in the history, the context steps are three more clusters (they differ in the present). Planted in
+    # the present, the policy has no history view: every window would hold earlier transitions' clusters
+    n_clusters = 6 if kind == "history" else 3
+    views = ("present", "future") if kind == "present" else ("history", "present", "future")
+    policy_kwargs = {**SMALL_POLICY, "views": views}
+    model = make_model(
+        counting_env_fn,
+        history_length=1,
+        n_clusters=n_clusters,
+        clustering_kwargs=dict(n_init=10),
+        policy_kwargs=policy_kwargs,
+    )
+    truth, planted = planted_buffer(model, kind)
+    model.cluster_replay_buffer()
+    labels = model.replay_buffer.labels[: model.replay_buffer.size(), 0]
+    assert adjusted_rand_score(truth[planted], labels[planted]) >= 0.9
+
+
+def test_future_action_head(counting_env_fn, tmp_path):
+    model = make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, "future_action": True}, learning_rate=3e-3)
+    policy = model.policy
+    extractor = policy.critic.features_extractor
+    # The encoder (what the actor reads) has no future part; the critic has the action-aware head
+    assert extractor.future_head is None and policy.critic.future_head is not None
+    assert extractor.features_dim == SMALL_POLICY["history_hidden_size"] + SMALL_POLICY["present_dim"]
+    assert policy.actor.mu[0].in_features == extractor.features_dim
+    features = th.randn(4, extractor.features_dim)
+    actions = th.rand(2, 4, 2) * 2 - 1
+    first, second = (policy.critic.future_prediction(features, a) for a in actions)
+    assert first.shape == (4, 4) and not th.allclose(first, second)
+    q_first, q_second = (policy.critic.q1_forward(features, a) for a in actions)
+    assert not th.allclose(q_first, q_second)
+
+    # The auxiliary loss trains the head: its error on the stored transitions falls
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        obs, action = rng.normal(size=3), rng.uniform(-1, 1, size=2)
+        add(model, obs, np.r_[obs[:1] + action.sum(), obs[1:]], action, action[0], True)
+
+    def head_error() -> float:
+        data = model.replay_buffer.get_samples(np.arange(300), np.zeros(300, dtype=int))
+        with th.no_grad():
+            window = (data.history_observations, data.history_actions, data.history_mask)
+            prediction = policy.critic.future_prediction(extractor(data.observations, *window), data.actions)
+            return future_loss(prediction, data.next_observations, data.rewards).item()
+
+    before = head_error()
+    model.train(gradient_steps=300, batch_size=64)
+    assert head_error() < 0.5 * before
+    assert "train/future_loss" in model.logger.name_to_value
+
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=model.get_env())
+    assert loaded.policy.future_action and loaded.policy.critic.future_head is not None
+    for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
+        assert th.equal(a, b), name
+
+
+@pytest.mark.parametrize("share", [True, False])
+def test_history_learning_rate_reaches_exactly_the_history_encoder(counting_env_fn, share, tmp_path):
+    schedule = LinearSchedule(1e-4, 1e-5, 1.0)
+    model = make_model(
+        counting_env_fn,
+        learning_rate=1e-3,
+        history_learning_rate=schedule,
+        learning_starts=20,
+        batch_size=16,
+        policy_kwargs={**SMALL_POLICY, "share_features_extractor": share},
+    )
+    model.learn(100)
+    progress = model._current_progress_remaining
+    modules = [model.critic] + ([] if share else [model.actor])
+    for module in [model.critic, model.actor]:
+        groups = module.optimizer.param_groups
+        assert groups[0]["lr"] == pytest.approx(1e-3)
+        if module in modules:
+            history_ids = {id(p) for p in module.features_extractor.history_parameters()}
+            assert len(groups) == 2 and groups[1]["name"] == "history"
+            assert {id(p) for p in groups[1]["params"]} == history_ids
+            assert groups[1]["lr"] == pytest.approx(schedule(progress)) and schedule(progress) < 1e-4
+            # Every other parameter is in the first group, once
+            others = [id(p) for p in groups[0]["params"]]
+            assert sorted(others + list(history_ids)) == sorted(id(p) for p in module.parameters())
+        else:
+            # The shared-encoder actor has no history parameters of its own
+            assert len(groups) == 1
+    assert model.logger.name_to_value["train/history_learning_rate"] == pytest.approx(schedule(progress))
+
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=model.get_env())
+    assert loaded.history_lr_schedule(0.5) == pytest.approx(schedule(0.5))
+    assert loaded.critic.optimizer.param_groups[1]["name"] == "history"
+    loaded.learn(40, reset_num_timesteps=False)
+    assert loaded.critic.optimizer.param_groups[1]["lr"] == pytest.approx(schedule(loaded._current_progress_remaining))
+    assert loaded.critic.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+
+
+def test_history_learning_rate_defaults_to_the_learning_rate(counting_env_fn):
+    model = make_model(counting_env_fn, learning_rate=7e-4, learning_starts=20, batch_size=16)
+    model.learn(40)
+    assert [group["lr"] for group in model.critic.optimizer.param_groups] == pytest.approx([7e-4, 7e-4])
+
+
+def test_param_groups_without_history_view(counting_env_fn):
+    model = make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, "views": ("present", "future")})
+    assert len(model.critic.optimizer.param_groups) == 1
+    assert MultiViewPolicy.param_groups(model.critic)[0]["params"] == list(model.critic.parameters())
+
+
+def test_history_gain_sets_the_initial_scale(counting_env_fn):
+    model = make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, "history_gain": 0.1})
+    norm = model.critic.features_extractor.history_norm
+    assert th.equal(norm.weight, th.full_like(norm.weight, 0.1))
+    history = model.critic.features_extractor.encode_views(th.zeros(2, 3), th.randn(2, 5, 3), th.rand(2, 5, 2), th.ones(2, 5))
+    # LayerNorm output with zero bias: gain times unit-variance rows
+    assert history["history"].std(dim=1, correction=0).mean().item() == pytest.approx(0.1, rel=1e-3)
+
+
+def test_warns_when_clustering_never_runs(counting_env_fn):
+    model = make_model(counting_env_fn, cluster_freq=10_000, learning_starts=5_000)
+    with pytest.warns(UserWarning, match="before the first clustering at step 10000"):
+        model.learn(5_000)
+    model = make_model(counting_env_fn, cluster_freq=10_000, cluster_sample_ratio=0.0, learning_starts=5_000)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model.learn(5_000)
+    assert not [w for w in caught if "clustering" in str(w.message)]
+    # Clustering within the budget: no warning either
+    model = make_model(counting_env_fn, cluster_freq=2_000, learning_starts=5_000)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model.learn(5_000)
+    assert not [w for w in caught if "clustering" in str(w.message)] and model._n_clusterings == 2
