@@ -12,9 +12,9 @@ class HistoryState(NamedTuple):
     It is the ``state`` that :meth:`MultiViewPolicy.predict` takes and returns, like the LSTM states of
     ``RecurrentPPO``: ``(history_observations, history_actions, history_mask)``.
 
-    :param observations: shape (n_envs, history_length, *obs_shape)
-    :param actions: scaled actions in [-1, 1], shape (n_envs, history_length, action_dim)
-    :param mask: 1.0 for a real step, 0.0 for padding, shape (n_envs, history_length)
+    :param observations: shape ``(n_envs, history_length, *obs_shape)``
+    :param actions: scaled actions in [-1, 1], shape ``(n_envs, history_length, action_dim)``
+    :param mask: 1.0 for a real step, 0.0 for padding, shape ``(n_envs, history_length)``
     """
 
     observations: np.ndarray
@@ -44,7 +44,7 @@ def reset_history(state: HistoryState, episode_start: np.ndarray) -> HistoryStat
     Return ``state`` with the windows cleared for the envs where ``episode_start`` is true (a copy if any is).
 
     :param state: the current windows
-    :param episode_start: boolean array of shape (n_envs,)
+    :param episode_start: boolean array of shape ``(n_envs,)``
     :return: the new windows
     """
     if not np.any(episode_start):
@@ -63,8 +63,8 @@ def push_history(state: HistoryState, observation: np.ndarray, action: np.ndarra
     Return the windows shifted by one step, with (observation, action) appended as the newest pair.
 
     :param state: the current windows
-    :param observation: the observation each env acted on, shape (n_envs, *obs_shape)
-    :param action: the scaled action each env took, shape (n_envs, action_dim)
+    :param observation: the observation each env acted on, shape ``(n_envs, *obs_shape)``
+    :param action: the scaled action each env took, shape ``(n_envs, action_dim)``
     :return: the new windows
     """
     n_envs = state.mask.shape[0]

@@ -165,6 +165,8 @@ class _InferenceLoader:
 def loading_for_inference() -> Iterator[None]:
     """
     Within this context, ``ALGOS[name].load`` of the algorithms we add does not allocate a replay buffer.
+
+    :return: a context manager that restores the RL Zoo's ``ALGOS`` on exit
     """
     saved = {name: utils.ALGOS[name] for name in ZOO_ALGOS if name in utils.ALGOS}
     try:
