@@ -1,9 +1,11 @@
-# Every target creates .venv on first use: torch 2.13.0 (the CPU wheel) first, then the package with its test extras.
+# Every target creates .venv on first use: torch 2.13.0 (the CPU wheel) first, then the package with its test and docs extras.
 VENV ?= .venv
 PYTHON := $(VENV)/bin/python
 SEED ?= 1
+# Extra sphinx-build options, e.g. SPHINXOPTS="-W --keep-going" as in CI
+SPHINXOPTS ?=
 
-.PHONY: setup train test lint format
+.PHONY: setup train test lint format docs
 
 setup: $(VENV)/.installed
 
@@ -11,7 +13,7 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(PYTHON) || python3 -m venv $(VENV)
 	$(PYTHON) -m pip install --quiet --upgrade pip
 	$(PYTHON) -m pip install --quiet torch==2.13.0
-	$(PYTHON) -m pip install --quiet -e ".[tests]"
+	$(PYTHON) -m pip install --quiet -e ".[tests,docs]"
 	touch $@
 
 # Trains MVRL on PendulumNoVel-v1 (30k steps) and prints the evaluation returns at the end
@@ -20,6 +22,10 @@ train: setup
 
 test: setup
 	$(PYTHON) -m pytest tests -q
+
+# The documentation site, into docs/_build/html (open docs/_build/html/index.html)
+docs: setup
+	$(VENV)/bin/sphinx-build $(SPHINXOPTS) -b html docs docs/_build/html
 
 lint: setup
 	$(VENV)/bin/ruff check .
