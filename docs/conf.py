@@ -1,5 +1,6 @@
 """Sphinx configuration of the sb3-mvrl documentation (``make docs`` builds it into ``docs/_build/html``)."""
 
+import inspect
 import os
 import subprocess
 import sys
@@ -8,6 +9,8 @@ from pathlib import Path
 DOCS = Path(__file__).resolve().parent
 # The checkout being documented, ahead of any installed copy of the package
 sys.path.insert(0, str(DOCS.parent))
+
+import torch  # noqa: E402
 
 import sb3_mvrl  # noqa: E402
 
@@ -31,13 +34,41 @@ myst_enable_extensions = ["colon_fence"]
 
 autodoc_member_order = "bysource"
 autodoc_typehints = "signature"
-autodoc_class_signature = "separated"
 autodoc_default_options = {"show-inheritance": True}
 
 html_theme = "sphinx_rtd_theme"
 html_title = f"sb3-mvrl {release}"
 html_static_path: list[str] = []
 html_show_sourcelink = False
+
+
+def _skip_torch_inherited(app: object, what: str, name: str, obj: object, skip: bool, options: object) -> bool | None:
+    """
+    Leave out overrides of ``torch.nn.Module`` methods that have no docstring of their own.
+
+    Autodoc would show torch's generic text for them ("Define the computation performed at every call"), while
+    overrides of SB3 methods keep SB3's docstring, which describes them.
+
+    :param app: the Sphinx application
+    :param what: the kind of the parent object
+    :param name: the member's name
+    :param obj: the member
+    :param skip: whether autodoc skips it already
+    :param options: the directive's options
+    :return: True to skip the member, None to let autodoc decide
+    """
+    if inspect.isfunction(obj) and obj.__doc__ is None and name in vars(torch.nn.Module):
+        return True
+    return None
+
+
+def setup(app: object) -> None:
+    """
+    Connect the autodoc hook.
+
+    :param app: the Sphinx application
+    """
+    app.connect("autodoc-skip-member", _skip_torch_inherited)  # type: ignore[attr-defined]
 
 
 def _build_diagram() -> None:
