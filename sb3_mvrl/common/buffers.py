@@ -102,6 +102,7 @@ class MultiViewReplayBuffer(ReplayBuffer):
         self._cluster_members: list[np.ndarray] = []
 
     def reset(self) -> None:
+        """Empty the buffer: transitions, episode steps and cluster labels."""
         super().reset()
         # BaseBuffer.__init__ calls reset() before these exist
         if hasattr(self, "_current_episode_steps"):
@@ -123,6 +124,16 @@ class MultiViewReplayBuffer(ReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        """
+        Store one transition per env, with the number of steps of its episode that came before it.
+
+        :param obs: observations, ``(n_envs, *obs_shape)``
+        :param next_obs: next observations, ``(n_envs, *obs_shape)``
+        :param action: actions, scaled as the policy outputs them, (n_envs, action_dim)
+        :param reward: rewards, (n_envs,)
+        :param done: terminations or truncations, (n_envs,): the next step of that env starts a new episode
+        :param infos: the envs' infos (``TimeLimit.truncated`` marks a timeout)
+        """
         self.episode_steps[self.pos] = self._current_episode_steps
         self.labels[self.pos] = -1
         super().add(obs, next_obs, action, reward, done, infos)

@@ -410,6 +410,13 @@ class MVRL(OffPolicyAlgorithm):
         self.logger.record("cluster/n_clusterings", self._n_clusterings)
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        """
+        TD3's updates on multi-view features: twin critics and the future head's auxiliary loss every step, the
+        actor and the Polyak update of the targets every ``policy_delay`` steps.
+
+        :param gradient_steps: number of gradient steps
+        :param batch_size: minibatch size (grown after each clustering with ``batch_size_growth``)
+        """
         if self.batch_size_growth:
             batch_size = min(batch_size * (self._n_clusterings + 8) // 8, 4 * batch_size)
         self.policy.set_training_mode(True)
@@ -510,6 +517,17 @@ class MVRL(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfMVRL:
+        """
+        Return a trained model, as every SB3 algorithm's ``learn``.
+
+        :param total_timesteps: the number of env steps to train for
+        :param callback: callback(s) called at every step
+        :param log_interval: the number of episodes before logging
+        :param tb_log_name: the name of the run for tensorboard
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: display a progress bar using tqdm and rich
+        :return: the trained model
+        """
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,

@@ -219,6 +219,15 @@ class MultiViewExtractor(nn.Module):
         history_actions: th.Tensor,
         history_mask: th.Tensor,
     ) -> th.Tensor:
+        """
+        The fused features: the history and present embeddings, then the future head's prediction if it is here.
+
+        :param observations: (batch, obs_dim)
+        :param history_observations: (batch, n, obs_dim)
+        :param history_actions: (batch, n, action_dim)
+        :param history_mask: (batch, n)
+        :return: (batch, features_dim)
+        """
         embeddings = self.encode_views(observations, history_observations, history_actions, history_mask)
         features = th.cat(list(embeddings.values()), dim=-1)
         if self.future_head is not None:
@@ -250,6 +259,10 @@ class MultiViewActor(nn.Module):
         self.mu = nn.Sequential(*create_mlp(features_dim, action_dim, net_arch, activation_fn, squash_output=True))
 
     def forward(self, features: th.Tensor) -> th.Tensor:
+        """
+        :param features: the multi-view features
+        :return: the action in [-1, 1]
+        """
         return self.mu(features)
 
 
@@ -297,11 +310,22 @@ class MultiViewCritic(nn.Module):
         return q_input
 
     def forward(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """
+        :param features: the critic encoder's features
+        :param actions: (batch, action_dim), scaled to [-1, 1]
+        :return: one (batch, 1) Q-value per Q-network
+        """
         q_input = self._q_input(features, actions)
         return tuple(q_net(q_input) for q_net in self.q_networks)
 
     def q1_forward(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """Only the first Q-network (for the actor loss, as in TD3)."""
+        """
+        Only the first Q-network (for the actor loss, as in TD3).
+
+        :param features: the critic encoder's features
+        :param actions: (batch, action_dim), scaled to [-1, 1]
+        :return: (batch, 1) Q-values
+        """
         return self.q_networks[0](self._q_input(features, actions))
 
     def future_prediction(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor | None:
@@ -427,7 +451,9 @@ class MultiViewPolicy(BasePolicy):
         self._build(lr_schedule, actor_arch, critic_arch)
 
     def make_extractor(self) -> MultiViewExtractor:
-        """A new encoder with this policy's settings."""
+        """
+        :return: a new encoder with this policy's settings
+        """
         return MultiViewExtractor(self.observation_space, self.action_space, **self.extractor_kwargs)  # type: ignore[arg-type]
 
     def _build(self, lr_schedule: Schedule, actor_arch: list[int], critic_arch: list[int]) -> None:
@@ -522,6 +548,13 @@ class MultiViewPolicy(BasePolicy):
         return empty_history(n_envs, self.history_length, self.observation_space.shape, self.action_dim)  # type: ignore[arg-type]
 
     def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """
+        The scaled action at the start of an episode (empty history); use :meth:`predict` to carry windows.
+
+        :param observation: (n_envs, obs_dim) tensor
+        :param deterministic: unused (the actor is deterministic)
+        :return: (n_envs, action_dim) tensor in [-1, 1]
+        """
         return self._predict(observation, deterministic=deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
@@ -548,7 +581,7 @@ class MultiViewPolicy(BasePolicy):
 
         :param observation: (n_envs, obs_dim) tensor
         :param state: the windows that end at the previous step
-        :return: (n_envs, *action_shape) array
+        :return: ``(n_envs, *action_shape)`` array
         """
         with th.no_grad():
             return self.scaled_action(observation, state).cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc]
