@@ -8,8 +8,13 @@ wall time, final and last-5 returns) in ``benchmarks/results/<algo>/<env_id>_<se
 such as ``tuning``, in ``benchmarks/results/<suite>/<variant>/<env_id>_<seed>/``). A job whose ``run.json``
 exists is skipped, so a suite can be run over several sittings; ``--dry-run`` lists the jobs and what is done.
 
+Jobs run as local subprocesses, ``--jobs`` at a time, or with ``--backend ray`` as Ray tasks of one CPU each,
+on a local Ray instance or on the cluster at ``--address``; either way the results come back to this
+machine's results folder.
+
     python benchmarks/run.py quick --jobs 2
     python benchmarks/run.py tuning --only pendulum_ --dry-run
+    python benchmarks/run.py mujoco --backend ray --address HEAD_NODE:6379
 """
 
 import argparse
@@ -51,6 +56,7 @@ class Job:
     :param hyperparams: overrides of the hyperparameter file's entry; ``policy_kwargs`` entries are merged
         into the file's ``policy_kwargs``
     :param suite: results go to ``results/<suite>/<name>/`` when set, ``results/<name>/`` otherwise
+    :param eval_freq: steps between two evaluations
     """
 
     algo: str
@@ -60,6 +66,7 @@ class Job:
     name: str = ""
     hyperparams: dict[str, Any] = field(default_factory=dict, hash=False)
     suite: str | None = None
+    eval_freq: int = 5_000
 
     @property
     def folder(self) -> Path:
@@ -81,24 +88,30 @@ def oracle_env(env_id: str) -> str:
     return env_id
 
 
-def mujoco_jobs(envs: list[str], seeds: list[int], algos: list[str], steps: int = MUJOCO_STEPS) -> list[Job]:
+def mujoco_jobs(
+    envs: list[str], seeds: list[int], algos: list[str], steps: int = MUJOCO_STEPS, suite: str | None = None
+) -> list[Job]:
     """
-    The jobs of a MuJoCo suite: each algorithm on each env and seed, ``oracle`` on the fully observed original.
+    The jobs of a MuJoCo suite: each algorithm on each env and seed, ``oracle`` on the fully observed original
+    (once per original, however many of its variants the suite has).
 
     :param envs: env ids
     :param seeds: seeds
     :param algos: algorithm names (``oracle`` included)
     :param steps: training steps
+    :param suite: the results subfolder, for a budget other than the 1e5 steps of the ``mujoco`` suite
     :return: the jobs, seeds outermost so that a stopped suite has every algorithm on the same seeds
     """
-    jobs = []
+    jobs: list[Job] = []
     for seed in seeds:
         for env in envs:
             for algo in algos:
                 if algo == "oracle":
-                    jobs.append(Job("td3", oracle_env(env), seed, steps, name="oracle"))
+                    job = Job("td3", oracle_env(env), seed, steps, name="oracle", suite=suite)
                 else:
-                    jobs.append(Job(algo, env, seed, steps, hyperparams=mvrl_schedule(algo, steps)))
+                    job = Job(algo, env, seed, steps, hyperparams=mvrl_schedule(algo, steps), suite=suite)
+                if job not in jobs:
+                    jobs.append(job)
     return jobs
 
 
@@ -151,16 +164,23 @@ def tuning_jobs() -> list[Job]:
     return jobs
 
 
+SUITES = ("quick", "mujoco", "ablation", "full", "tuning", "smoke")
+
+
 def suite_jobs(suite: str) -> list[Job]:
     """
-    The jobs of a named suite.
+    The jobs of a named suite (``smoke``: two tiny jobs that check the runner and its backends).
 
-    :param suite: ``quick``, ``mujoco``, ``full`` or ``tuning``
+    :param suite: one of :data:`SUITES`
     :return: the jobs
     """
     if suite == "quick":
         algos = ["mvrl", "td3", "sac", "td3_history", "ppo_lstm"]
-        return [Job(algo, "PendulumNoVel-v1", seed, 30_000) for seed in range(1, 6) for algo in algos]
+        return [
+            Job(algo, "PendulumNoVel-v1", seed, 30_000, hyperparams=mvrl_schedule(algo, 30_000))
+            for seed in range(1, 6)
+            for algo in algos
+        ]
     if suite == "mujoco":
         envs = ["HalfCheetahNoVel-v5", "HopperNoVel-v5", "Walker2dFlicker-v5"]
         jobs = mujoco_jobs(envs, [1, 2, 3], ["mvrl", "td3", "sac", "td3_history", "oracle"])
@@ -172,10 +192,38 @@ def suite_jobs(suite: str) -> list[Job]:
             for body in ("HalfCheetah", "Hopper", "Walker2d", "Ant")
             for variant in ("NoVel", "NoPos", "Flicker", "Noise", "Missing")
         ]
-        return mujoco_jobs(envs, [1, 2, 3, 4, 5], ["mvrl", "td3", "sac", "td3_history", "oracle"], steps=1_000_000)
+        return mujoco_jobs(envs, [1, 2, 3, 4, 5], ["mvrl", "td3", "sac", "td3_history", "oracle"], 1_000_000, "full")
+    if suite == "ablation":
+        return ablation_jobs()
     if suite == "tuning":
         return tuning_jobs()
-    raise ValueError(f"Unknown suite {suite!r}: choose quick, mujoco, full or tuning.")
+    if suite == "smoke":
+        tiny = {"learning_starts": 100, "buffer_size": 1_000, "policy_kwargs": {"net_arch": [16]}}
+        return [Job(algo, "Pendulum-v1", 1, 400, hyperparams=tiny, suite="smoke", eval_freq=200) for algo in ("td3", "mvrl")]
+    raise ValueError(f"Unknown suite {suite!r}: choose one of {SUITES}.")
+
+
+def ablation_jobs() -> list[Job]:
+    """
+    MVRL with each view off in turn and with clustering off, beside the default, on the reported seeds.
+
+    :return: the jobs
+    """
+    variants: dict[str, dict[str, Any]] = {
+        "": {},
+        "mvrl_no_history": {"policy_kwargs": {"views": ("present", "future")}},
+        "mvrl_no_present": {"policy_kwargs": {"views": ("history", "future")}},
+        "mvrl_no_future": {"policy_kwargs": {"views": ("history", "present")}},
+        "mvrl_no_clustering": {"cluster_sample_ratio": 0.0},
+    }
+    tasks = [("PendulumNoVel-v1", 30_000, range(1, 6)), ("HalfCheetahNoVel-v5", MUJOCO_STEPS, range(1, 4))]
+    # The default is the quick and mujoco suites' own MVRL job (the same folder: run once)
+    return [
+        Job("mvrl", env, seed, steps, name, {**mvrl_schedule("mvrl", steps), **overrides}, "ablation" if overrides else None)
+        for env, steps, seeds in tasks
+        for seed in seeds
+        for name, overrides in variants.items()
+    ]
 
 
 def file_entry(algo: str, env: str) -> dict[str, Any]:
@@ -210,47 +258,67 @@ def hyperparams_arguments(job: Job) -> list[str]:
     return ["--hyperparams", *(f"{key}:{value!r}" for key, value in overrides.items())] if overrides else []
 
 
-def commit() -> str:
-    """The commit the jobs run, with ``-dirty`` when tracked files differ from it."""
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
-    dirty = subprocess.run(
-        ["git", "diff", "--quiet", "HEAD", "--", "sb3_mvrl", "hyperparams", "train.py"], cwd=ROOT
-    ).returncode
-    return head + ("-dirty" if dirty else "")
-
-
-def run_job(job: Job, results: Path, logs: Path, threads: int = 1) -> dict[str, Any]:
+def commit(root: Path) -> str:
     """
-    Train one job through ``train.py`` and write its results folder.
+    :param root: a checkout
+    :return: the commit it holds, with ``-dirty`` when its code differs from it, or ``unknown`` outside git
+    """
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root)
+    if head.returncode != 0:
+        return "unknown"
+    code = ["sb3_mvrl", "hyperparams", "train.py"]
+    dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *code], cwd=root).returncode
+    return head.stdout.strip() + ("-dirty" if dirty else "")
+
+
+@dataclass
+class JobResult:
+    """
+    What a finished job sends back: its record and its results files, by name.
 
     :param job: the job
-    :param results: the results root
+    :param record: the ``run.json`` record
+    :param files: ``evaluations.npz`` and ``config.yml``, as bytes
+    """
+
+    job: Job
+    record: dict[str, Any]
+    files: dict[str, bytes]
+
+
+def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) -> JobResult:
+    """
+    Train one job through ``train.py``; on a Ray worker too, where nothing but the returned value comes back.
+
+    :param job: the job
     :param logs: the root of the RL Zoo log folders (models, replay buffers: not kept with the results)
     :param threads: torch threads
-    :return: the job's record (also written to ``run.json``)
+    :param root: the checkout to run (None: this one)
+    :return: the record and the results files
     """
+    root = root or ROOT
     log_folder = logs / job.folder
     # A job stopped half-way left a folder behind: start it again from scratch
     shutil.rmtree(log_folder, ignore_errors=True)
     command = [
         sys.executable,
-        str(ROOT / "train.py"),
+        str(root / "train.py"),
         *("--algo", job.algo, "--env", job.env, "--seed", str(job.seed), "-n", str(job.steps)),
-        *("--eval-freq", "5000", "--eval-episodes", "10", "--n-eval-envs", "1"),
+        *("--eval-freq", str(job.eval_freq), "--eval-episodes", "10", "--n-eval-envs", "1"),
         *("--num-threads", str(threads), "-f", str(log_folder), "--log-interval", "-1"),
         *hyperparams_arguments(job),
     ]
     start = time.time()
-    completed = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    completed = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root)
     if completed.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{completed.stderr[-3000:]}")
     seconds = time.time() - start
     (run_folder,) = log_folder.glob(f"{job.algo}/{job.env}_*")
-    out = results / job.folder
-    out.mkdir(parents=True, exist_ok=True)
-    shutil.copy(run_folder / "evaluations.npz", out / "evaluations.npz")
-    shutil.copy(run_folder / job.env / "config.yml", out / "config.yml")
-    returns = np.load(out / "evaluations.npz")["results"].mean(axis=1)
+    files = {
+        "evaluations.npz": (run_folder / "evaluations.npz").read_bytes(),
+        "config.yml": (run_folder / job.env / "config.yml").read_bytes(),
+    }
+    returns = np.load(run_folder / "evaluations.npz")["results"].mean(axis=1)
     record = {
         "algo": job.algo,
         "name": job.name or job.algo,
@@ -262,22 +330,111 @@ def run_job(job: Job, results: Path, logs: Path, threads: int = 1) -> dict[str, 
         "last5": float(returns[-5:].mean()),
         "seconds": round(seconds, 1),
         "threads": threads,
-        "commit": commit(),
+        "commit": commit(root),
         "machine": machine(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
-    (out / "run.json").write_text(json.dumps(record, indent=1) + "\n")
-    return record
+    return JobResult(job, record, files)
+
+
+def write_result(result: JobResult, results: Path) -> None:
+    """
+    Write a job's results folder; ``run.json`` last, since it marks the job done.
+
+    :param result: the finished job
+    :param results: the results root
+    """
+    out = results / result.job.folder
+    out.mkdir(parents=True, exist_ok=True)
+    for name, content in result.files.items():
+        (out / name).write_bytes(content)
+    (out / "run.json").write_text(json.dumps(result.record, indent=1) + "\n")
+
+
+def report(result: JobResult) -> None:
+    """Print one line for a finished job."""
+    record = result.record
+    print(
+        f"{result.job.folder}: final {record['final']:.1f}, last 5 {record['last5']:.1f}, {record['seconds']:.0f} s",
+        flush=True,
+    )
+
+
+def run_local(jobs: list[Job], results: Path, logs: Path, n_jobs: int, threads: int) -> int:
+    """
+    Run the jobs as subprocesses, ``n_jobs`` at a time, writing each result as it finishes.
+
+    :return: the number of failed jobs
+    """
+
+    def run_one(job: Job) -> bool:
+        try:
+            result = run_job(job, logs, threads)
+        except RuntimeError as error:
+            print(f"{job.folder}: {error}", flush=True)
+            return False
+        write_result(result, results)
+        report(result)
+        return True
+
+    with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+        return list(pool.map(run_one, jobs)).count(False)
+
+
+def run_ray(jobs: list[Job], results: Path, logs: Path, threads: int, address: str | None, n_cpus: int) -> int:
+    """
+    Run the jobs as Ray tasks of one CPU each, and write each result here as it comes back.
+
+    On a cluster (``address``) the checkout travels to the workers as Ray's ``working_dir``; each node needs the
+    package's dependencies installed (``pip install -e ".[cluster]"``).
+
+    :param address: a Ray cluster's address, or None for a local Ray instance
+    :param n_cpus: CPUs of the local Ray instance, so jobs at a time (unused on a cluster)
+    :return: the number of failed jobs
+    """
+    import ray
+
+    # Workers import this module (and results_io) from the benchmarks folder: here, or in the checkout Ray unpacks
+    if address is None:
+        ray.init(num_cpus=n_cpus, runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).resolve().parent)}})
+    else:
+        excludes = ["logs/", ".git/", ".venv/"]
+        ray.init(
+            address=address,
+            runtime_env={"working_dir": str(ROOT), "excludes": excludes, "env_vars": {"PYTHONPATH": "benchmarks"}},
+        )
+    try:
+        # On a cluster, workers run the checkout that Ray unpacked in their working directory
+        task = ray.remote(num_cpus=1)(run_job)
+        root = None if address is None else Path(".")
+        pending = {task.remote(job, logs, threads, root): job for job in jobs}
+        failed = 0
+        while pending:
+            (done,), _ = ray.wait(list(pending), num_returns=1)
+            job = pending.pop(done)
+            try:
+                result = ray.get(done)
+            except ray.exceptions.RayTaskError as error:
+                print(f"{job.folder}: {error}", flush=True)
+                failed += 1
+                continue
+            write_result(result, results)
+            report(result)
+        return failed
+    finally:
+        ray.shutdown()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("suite", choices=["quick", "mujoco", "full", "tuning"])
-    parser.add_argument("--jobs", type=int, default=2, help="jobs at a time")
+    parser.add_argument("suite", choices=SUITES)
+    parser.add_argument("--jobs", type=int, default=2, help="jobs at a time (on this machine)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per job")
     parser.add_argument("--only", nargs="+", default=[], help="run only jobs whose name starts with one of these")
     parser.add_argument("--seeds", nargs="+", type=int, default=[], help="run only these seeds")
     parser.add_argument("--dry-run", action="store_true", help="list the jobs and what is done")
+    parser.add_argument("--backend", choices=["local", "ray"], default="local")
+    parser.add_argument("--address", default=None, help="address of a Ray cluster (ray backend; default: a local Ray)")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--logs", type=Path, default=ROOT / "logs" / "benchmarks")
     args = parser.parse_args()
@@ -293,22 +450,12 @@ def main() -> None:
             print(f"{'todo' if job in todo else 'done'}  {job.folder}  {job.steps} steps  {job.hyperparams or ''}")
         print(f"{len(jobs) - len(todo)} of {len(jobs)} done")
         return
-
-    def run_and_report(job: Job) -> bool:
-        try:
-            record = run_job(job, args.results, args.logs, args.threads)
-        except RuntimeError as error:
-            print(f"{job.folder}: {error}", flush=True)
-            return False
-        print(
-            f"{job.folder}: final {record['final']:.1f}, last 5 {record['last5']:.1f}, {record['seconds']:.0f} s", flush=True
-        )
-        return True
-
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        succeeded = list(pool.map(run_and_report, todo))
-    if not all(succeeded):
-        sys.exit(f"{succeeded.count(False)} of {len(todo)} jobs failed")
+    if args.backend == "ray":
+        failed = run_ray(todo, args.results, args.logs, args.threads, args.address, args.jobs)
+    else:
+        failed = run_local(todo, args.results, args.logs, args.jobs, args.threads)
+    if failed:
+        sys.exit(f"{failed} of {len(todo)} jobs failed")
 
 
 if __name__ == "__main__":
