@@ -8,6 +8,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
+from conftest import assert_buffer_matches_logs, env_logs
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
 
 HISTORY = 5
@@ -132,17 +133,43 @@ def test_truncation_bootstraps_but_window_ends(counting_env_fn):
 
 def test_vecnormalize_windows(counting_env_fn):
     env = VecNormalize(make_vec_env(counting_env_fn, n_envs=2, seed=4), norm_reward=True)
-    model = make_model(env, buffer_size=200)
-    model.learn(80)
-    buffer = model.replay_buffer
-    slots = np.arange(buffer.pos)
-    envs = np.ones_like(slots)
-    samples = buffer.get_samples(slots, envs, env=env)
-    mask = samples.history_mask.numpy()
-    window_slots, _ = buffer.window_indices(slots, envs)
-    raw = buffer.observations[window_slots[:, :-1], envs[:, None]]
-    np.testing.assert_allclose(samples.history_observations.numpy(), env.normalize_obs(raw) * mask[..., None], rtol=1e-6)
-    np.testing.assert_allclose(samples.observations.numpy(), env.normalize_obs(buffer.observations[slots, envs]), rtol=1e-6)
+    # 2 x 60 slots for 80 steps per env: the buffer wraps around
+    model = make_model(env, buffer_size=2 * 60)
+    model.learn(160)
+    assert model.replay_buffer.full
+    # Observations, next observations and rewards normalised with the current statistics, padding exactly zero
+    assert assert_buffer_matches_logs(model.replay_buffer, env_logs(env), env=env) == 2 * 60
+
+
+def run_case(rng: np.random.Generator, counting_env_fn) -> int:
+    """One random run (no training: random actions), compared with the envs' logs; returns the transitions checked."""
+    n_envs, history_length = int(rng.integers(1, 4)), int(rng.integers(1, 7))
+    steps = int(rng.integers(5, 60))
+    # Per-env buffer smaller or larger than the run
+    size = int(rng.integers(2, 2 * steps))
+    p_terminate, max_steps = float(rng.choice([0.0, 0.1, 0.4])), int(rng.integers(1, 16))
+    env = make_vec_env(lambda: counting_env_fn(p_terminate, max_steps), n_envs=n_envs, seed=int(rng.integers(1000)))
+    model = MVRL(
+        "MlpMultiViewPolicy",
+        env,
+        buffer_size=size * n_envs,
+        history_length=history_length,
+        learning_starts=10**9,
+        cluster_sample_ratio=0.0,
+        replay_buffer_kwargs={"handle_timeout_termination": bool(rng.random() < 0.8)},
+        policy_kwargs=SMALL_NET,
+        seed=int(rng.integers(1000)),
+    )
+    model.learn(steps * n_envs)
+    # A second call continues the episodes or resets the envs
+    model.learn(int(rng.integers(1, 30)) * n_envs, reset_num_timesteps=bool(rng.random() < 0.5))
+    return assert_buffer_matches_logs(model.replay_buffer, env_logs(env))
+
+
+def test_windows_match_the_env_logs_in_random_runs(counting_env_fn):
+    rng = np.random.default_rng(0)
+    checked = sum(run_case(rng, counting_env_fn) for _ in range(150))
+    assert checked > 5_000
 
 
 def test_memory_per_transition_independent_of_history_length(counting_env_fn):
