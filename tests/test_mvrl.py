@@ -56,8 +56,13 @@ def test_plain_load_recreates_an_env_given_by_id(tmp_path):
     model.save(tmp_path / "by_id")
     loaded = MVRL.load(tmp_path / "by_id")
     assert loaded.get_env() is not None and loaded.get_env().num_envs == 1
-    mean, _ = evaluate_policy(loaded, loaded.get_env(), n_eval_episodes=1)
-    assert -2000 < mean <= 0
+    # The recreated env is the model's task: the loaded policy acts on it as the saved one does
+    env = loaded.get_env()
+    env.seed(5)
+    first = env.reset()
+    action, _ = loaded.predict(first, deterministic=True)
+    np.testing.assert_array_equal(action, model.predict(first, deterministic=True)[0])
+    assert env.step(action)[0].shape == (1, 3)
     # Built on an env object: nothing is guessed, as in SB3
     MVRL("MlpMultiViewPolicy", gym.make("Pendulum-v1"), **SMALL).save(tmp_path / "by_object")
     assert MVRL.load(tmp_path / "by_object").get_env() is None
@@ -90,7 +95,7 @@ def test_predict_state_is_the_history_window():
 def test_training_windows_are_not_disturbed_by_evaluation():
     model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=0, **SMALL)
     model.learn(80)
-    history = model._history
+    history = [array.copy() for array in model._history]
     evaluate_policy(model, make_vec_env("Pendulum-v1", n_envs=2, seed=9), n_eval_episodes=2)
     for a, b in zip(history, model._history, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -121,8 +126,9 @@ def test_vecenv_vecnormalize_callbacks_tensorboard(tmp_path):
     events = [f for _, _, files in os.walk(tmp_path / "tb") for f in files if f.startswith("events.out")]
     assert events
     assert model.replay_buffer.n_envs == 4 and model.replay_buffer.pos == 100
-    mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=2)
-    assert -2000 < mean <= 0
+    # The evaluations ran on the training normalisation (EvalCallback syncs it), two episodes each
+    np.testing.assert_array_equal(eval_env.obs_rms.mean, env.obs_rms.mean)
+    assert np.load(tmp_path / "eval" / "evaluations.npz")["results"].shape == (2, 2)
 
 
 def test_default_exploration_noise():
@@ -132,14 +138,20 @@ def test_default_exploration_noise():
     assert MVRL("MlpMultiViewPolicy", "Pendulum-v1", exploration_noise=0.0, **SMALL).action_noise is None
 
 
-def parameters_after_training(seed: int) -> list[th.Tensor]:
-    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=seed, device="cpu", **SMALL)
+def parameters_after_training(seed: int, n_envs: int = 1, **kwargs) -> list[th.Tensor]:
+    env = make_vec_env("Pendulum-v1", n_envs=n_envs)
+    model = MVRL("MlpMultiViewPolicy", env, seed=seed, device="cpu", **{**SMALL, **kwargs})
     model.learn(200)
+    if kwargs.get("cluster_freq"):
+        assert model._n_clusterings >= 2
     return [p.detach().clone() for p in model.policy.parameters()]
 
 
-def test_seeding_is_reproducible():
-    first, second, other = parameters_after_training(7), parameters_after_training(7), parameters_after_training(8)
+@pytest.mark.parametrize(
+    "n_envs, kwargs", [(1, {}), (2, {}), (2, dict(cluster_freq=60, cluster_sample_ratio=0.5, batch_size_growth=True))]
+)
+def test_seeding_is_reproducible(n_envs, kwargs):
+    first, second, other = (parameters_after_training(seed, n_envs, **kwargs) for seed in (7, 7, 8))
     assert all(th.equal(a, b) for a, b in zip(first, second, strict=True))
     assert not all(th.equal(a, b) for a, b in zip(first, other, strict=True))
 
@@ -184,6 +196,11 @@ class ImageObsEnv(gym.Env):
         (lambda: "Pendulum-v1", {"policy_kwargs": {"views": ("past",)}}, "views must be distinct names"),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"views": ("future",)}}, "must contain 'history' or 'present'"),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"history_length": 3}}, "set it once"),
+        (lambda: "Pendulum-v1", {"exploration_noise": -0.1}, "exploration_noise must be non-negative"),
+        (lambda: "Pendulum-v1", {"target_policy_noise": -0.2}, "target_policy_noise must be non-negative"),
+        (lambda: "Pendulum-v1", {"target_noise_clip": -0.5}, "target_noise_clip must be non-negative"),
+        (lambda: "Pendulum-v1", {"future_coef": -1.0}, "future_coef must be non-negative"),
+        (lambda: "Pendulum-v1", {"n_clusters": 40_000}, "pass n_clusters <= 32768"),
     ],
 )
 def test_bad_inputs_raise_at_construction(make, kwargs, match):
@@ -207,3 +224,58 @@ def test_push_history_keeps_order():
     np.testing.assert_array_equal(state.observations[0, :, 0], [1, 2, 3])
     np.testing.assert_array_equal(state.actions[0, :, 0], [-1, -2, -3])
     np.testing.assert_array_equal(state.mask, [[1, 1, 1]])
+
+
+def test_bad_episode_start_and_state_raise():
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", history_length=3, **SMALL)
+    obs = np.zeros((2, 3), dtype=np.float32)
+    _, state = model.predict(obs)
+    # A length-1 episode_start with 2 envs would broadcast and clear both windows
+    for episode_start in (np.array([True]), np.array([True, False, False])):
+        with pytest.raises(ValueError, match="episode_start must have one entry per env"):
+            model.predict(obs, state=state, episode_start=episode_start)
+    for mask in ([[0, 0, 0.5], [0, 1, 1]], [[0, 1, 0], [0, 0, 1]]):
+        with pytest.raises(ValueError, match="must hold 0.0 \\(padding\\) then 1.0"):
+            model.predict(obs, state=(state[0], state[1], np.array(mask, dtype=np.float32)))
+    # What predict() returns is accepted, with a per-env episode_start
+    model.predict(obs, state=state, episode_start=np.array([True, False]))
+
+
+def test_forward_and_predict_without_state_act_on_an_empty_history():
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", history_length=3, seed=0, **SMALL)
+    model.learn(80)
+    policy = model.policy
+    obs = np.array([[1.0, 0.0, 0.5], [0.0, -1.0, 2.0]], dtype=np.float32)
+    empty = policy.initial_state(2)
+    with th.no_grad():
+        expected = policy.actor(policy.actor_features(th.as_tensor(obs), *(th.as_tensor(a) for a in empty)))
+        th.testing.assert_close(policy(th.as_tensor(obs)), expected, rtol=0, atol=0)
+        th.testing.assert_close(policy._predict(th.as_tensor(obs)), expected, rtol=0, atol=0)
+    np.testing.assert_allclose(policy.scale_action(model.predict(obs)[0]), expected.numpy(), rtol=1e-6)
+    # A real history changes the action: the empty one is not ignored by accident
+    _, state = model.predict(obs)
+    assert not np.allclose(model.predict(obs, state=state)[0], model.predict(obs)[0])
+
+
+def test_load_with_a_history_length_that_contradicts_the_saved_model_raises(tmp_path):
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", history_length=3, **SMALL)
+    model.save(tmp_path / "model")
+    with pytest.raises(ValueError, match="load without history_length"):
+        MVRL.load(tmp_path / "model", history_length=5)
+    with pytest.raises(ValueError, match="load without history_length"):
+        MVRL.load(tmp_path / "model", replay_buffer_kwargs={"history_length": 5, "cluster_sample_ratio": 0.15})
+    # The saved value itself is accepted
+    assert MVRL.load(tmp_path / "model", history_length=3).replay_buffer.history_length == 3
+
+
+def test_load_applies_the_exploration_noise(tmp_path):
+    MVRL("MlpMultiViewPolicy", "Pendulum-v1", **SMALL).save(tmp_path / "default")
+    loaded = MVRL.load(tmp_path / "default", exploration_noise=0.3)
+    np.testing.assert_allclose(loaded.action_noise._sigma, [0.3])
+    assert MVRL.load(tmp_path / "default", exploration_noise=0.0).action_noise is None
+    np.testing.assert_allclose(MVRL.load(tmp_path / "default").action_noise._sigma, [0.1])
+    # A noise given at construction or at load is kept
+    noise = NormalActionNoise(np.zeros(1), 0.7 * np.ones(1))
+    MVRL("MlpMultiViewPolicy", "Pendulum-v1", action_noise=noise, **SMALL).save(tmp_path / "given")
+    np.testing.assert_allclose(MVRL.load(tmp_path / "given", exploration_noise=0.3).action_noise._sigma, [0.7])
+    np.testing.assert_allclose(MVRL.load(tmp_path / "default", action_noise=noise).action_noise._sigma, [0.7])

@@ -9,6 +9,11 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
 
+# Cluster labels: -1 (unlabelled) or a cluster index, so at most MAX_CLUSTERS clusters
+LABEL_DTYPE = np.int16
+MAX_CLUSTERS = int(np.iinfo(LABEL_DTYPE).max) + 1
+
+
 class MultiViewReplayBufferSamples(NamedTuple):
     """
     A batch of transitions with their history windows (oldest step first).
@@ -97,7 +102,7 @@ class MultiViewReplayBuffer(ReplayBuffer):
         self.episode_steps = np.zeros((self.buffer_size, self.n_envs), dtype=np.int32)
         self._current_episode_steps = np.zeros(self.n_envs, dtype=np.int32)
         self.cluster_sample_ratio = cluster_sample_ratio
-        self.labels = np.full((self.buffer_size, self.n_envs), -1, dtype=np.int16)
+        self.labels = np.full((self.buffer_size, self.n_envs), -1, dtype=LABEL_DTYPE)
         # Flat indices (slot * n_envs + env) of each cluster's members, as labelled; overwritten ones are pruned lazily
         self._cluster_members: list[np.ndarray] = []
 
@@ -227,6 +232,8 @@ class MultiViewReplayBuffer(ReplayBuffer):
         n_stored = self.size() * self.n_envs
         if labels.shape[0] != n_stored or (labels.size and labels.min() < 0):
             raise ValueError(f"Expected {n_stored} non-negative labels (one per stored transition), got {labels.shape[0]}.")
+        if labels.size and labels.max() >= MAX_CLUSTERS:
+            raise ValueError(f"Labels must be below {MAX_CLUSTERS} (int16 storage), got {labels.max()}: use fewer clusters.")
         flat_labels = self.labels.reshape(-1)
         flat_labels[:] = -1
         flat_labels[:n_stored] = labels

@@ -15,10 +15,11 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.utils import FloatSchedule
 from torch.nn import functional as F
 
-from sb3_mvrl.common.buffers import MultiViewReplayBuffer
+from sb3_mvrl.common.buffers import LABEL_DTYPE, MAX_CLUSTERS, MultiViewReplayBuffer
 from sb3_mvrl.common.clustering import MultiViewKMeans
 from sb3_mvrl.common.history import HistoryState, push_history, reset_history
 from sb3_mvrl.mvrl.policies import (
@@ -159,6 +160,19 @@ class MVRL(OffPolicyAlgorithm):
             raise ValueError(f"cluster_sample_ratio must be in [0, 1] (0 turns clustering off), got {cluster_sample_ratio}.")
         if n_clusters < 1 or cluster_freq < 1:
             raise ValueError(f"n_clusters and cluster_freq must be positive, got {n_clusters} and {cluster_freq}.")
+        if n_clusters > MAX_CLUSTERS:
+            raise ValueError(
+                f"n_clusters={n_clusters} exceeds {MAX_CLUSTERS}, the most that the replay buffer's "
+                f"{np.dtype(LABEL_DTYPE).name} cluster labels hold: pass n_clusters <= {MAX_CLUSTERS}."
+            )
+        for name, value in (
+            ("exploration_noise", exploration_noise),
+            ("target_policy_noise", target_policy_noise),
+            ("target_noise_clip", target_noise_clip),
+            ("future_coef", future_coef),
+        ):
+            if value < 0:
+                raise ValueError(f"{name} must be non-negative (0 turns it off), got {value}: pass {name}>=0.")
         if policy_delay < 1:
             raise ValueError(f"policy_delay must be at least 1, got {policy_delay}.")
         if isinstance(history_learning_rate, (int, float)) and history_learning_rate <= 0:
@@ -211,6 +225,8 @@ class MVRL(OffPolicyAlgorithm):
         self.history_length = history_length
         self.history_learning_rate = history_learning_rate
         self.exploration_noise = exploration_noise
+        # The default noise is rebuilt from exploration_noise by _setup_model, on load too (see load)
+        self._default_action_noise = action_noise is None
         self.policy_delay = policy_delay
         self.target_noise_clip = target_noise_clip
         self.target_policy_noise = target_policy_noise
@@ -230,16 +246,27 @@ class MVRL(OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         check_spaces(self.observation_space, self.action_space)
+        # Equal at construction; MVRL.load(path, history_length=k) would otherwise build the saved policy and
+        # buffer while the model says k
+        for kwargs_name in ("policy_kwargs", "replay_buffer_kwargs"):
+            saved = getattr(self, kwargs_name).get("history_length", self.history_length)
+            if saved != self.history_length:
+                raise ValueError(
+                    f"history_length={self.history_length} differs from the {kwargs_name}['history_length']={saved} "
+                    "of the saved model, which its networks and replay buffer are built for: load without "
+                    "history_length (or train a new model with MVRL(history_length=...))."
+                )
         # The model's value wins over one saved with the model (e.g. MVRL.load(..., cluster_sample_ratio=0))
         self.replay_buffer_kwargs["cluster_sample_ratio"] = self.cluster_sample_ratio
         super()._setup_model()
         self.history_lr_schedule = (
             self.lr_schedule if self.history_learning_rate is None else FloatSchedule(self.history_learning_rate)
         )
-        if self.action_noise is None and self.exploration_noise > 0:
+        if self._default_action_noise:
             assert isinstance(self.action_space, spaces.Box)
             action_dim = int(np.prod(self.action_space.shape))
-            self.action_noise = NormalActionNoise(np.zeros(action_dim), self.exploration_noise * np.ones(action_dim))
+            sigma = self.exploration_noise * np.ones(action_dim)
+            self.action_noise = NormalActionNoise(np.zeros(action_dim), sigma) if self.exploration_noise > 0 else None
         self._create_aliases()
 
     def _create_aliases(self) -> None:
@@ -317,19 +344,34 @@ class MVRL(OffPolicyAlgorithm):
         """
         Load a replay buffer saved by ``save_replay_buffer``; it samples with this model's ``cluster_sample_ratio``.
 
+        The buffer is checked before it replaces the model's: a buffer that does not fit raises a ``ValueError``
+        and leaves the model as it was.
+
         :param path: path of the pickled replay buffer
         :param truncate_last_traj: only used by ``HerReplayBuffer``
         """
-        super().load_replay_buffer(path, truncate_last_traj)
-        if not isinstance(self.replay_buffer, MultiViewReplayBuffer):
-            raise ValueError(f"MVRL needs a MultiViewReplayBuffer, {path} holds a {type(self.replay_buffer).__name__}.")
-        if self.replay_buffer.history_length != self.history_length:
+        buffer = load_from_pkl(path, self.verbose)
+        if not isinstance(buffer, MultiViewReplayBuffer):
             raise ValueError(
-                f"The replay buffer in {path} has history_length={self.replay_buffer.history_length}, "
-                f"the model {self.history_length}."
+                f"MVRL needs a MultiViewReplayBuffer, {path} holds a {type(buffer).__name__}: load a buffer saved by "
+                "MVRL.save_replay_buffer."
             )
+        expected = {
+            "history_length": self.history_length,
+            "n_envs": self.n_envs,
+            "observation_space": self.observation_space,
+            "action_space": self.action_space,
+        }
+        for name, value in expected.items():
+            if getattr(buffer, name) != value:
+                raise ValueError(
+                    f"The replay buffer in {path} has {name}={getattr(buffer, name)}, the model {value}: load a buffer "
+                    "saved by a model with the same settings and env."
+                )
+        buffer.device = self.device
         # Sampling follows the model's setting, not the one the buffer was saved with
-        self.replay_buffer.cluster_sample_ratio = self.cluster_sample_ratio
+        buffer.cluster_sample_ratio = self.cluster_sample_ratio
+        self.replay_buffer = buffer
 
     def _on_step(self) -> None:
         due = self.num_timesteps - self._last_clustering_step >= self.cluster_freq
@@ -561,9 +603,14 @@ class MVRL(OffPolicyAlgorithm):
         :param custom_objects: objects to replace upon loading, as in SB3
         :param print_system_info: print system info from the saved model and the current system
         :param force_reset: force a call to ``reset()`` before training
-        :param kwargs: extra arguments to change the model when loading
+        :param kwargs: extra arguments to change the model when loading. ``cluster_sample_ratio`` and
+            ``exploration_noise`` apply to the loaded model as they would at construction; ``history_length``, which
+            the saved networks are built for, raises a ``ValueError`` if it differs from the saved one
         :return: the new model
         """
+        if "action_noise" in kwargs:
+            # A noise passed here replaces the saved one; None means the default, as in the constructor
+            kwargs["_default_action_noise"] = kwargs["action_noise"] is None
         model = super().load(
             path,
             env=env,

@@ -595,7 +595,16 @@ class MultiViewPolicy(BasePolicy):
                 f"got {tuple(np.shape(a) for a in state)}. Pass state=None at the start of an episode and then the "
                 "state that predict() returned."
             )
-        return HistoryState(*(np.asarray(a, dtype=np.float32) for a in state))
+        history = HistoryState(*(np.asarray(a, dtype=np.float32) for a in state))
+        mask = history.mask
+        # Windows are padding then real steps, oldest first: anything else is not a state predict() returned
+        if not np.isin(mask, (0.0, 1.0)).all() or (np.diff(mask, axis=1) < 0).any():
+            raise ValueError(
+                "state[2] (history_mask) must hold 0.0 (padding) then 1.0 (real steps) in each row, oldest first, "
+                f"got {mask.tolist()}. Pass state=None at the start of an episode and then the state that predict() "
+                "returned."
+            )
+        return history
 
     def predict(
         self,
@@ -620,6 +629,11 @@ class MultiViewPolicy(BasePolicy):
         n_envs = obs_tensor.shape[0]
         history = self.initial_state(n_envs) if state is None else self._check_state(state, n_envs)
         if episode_start is not None:
+            if np.size(episode_start) != n_envs:
+                raise ValueError(
+                    f"episode_start must have one entry per env, shape ({n_envs},), got shape {np.shape(episode_start)}: "
+                    "pass the dones of the previous step (all True at the start)."
+                )
             history = reset_history(history, episode_start)
         scaled_actions = self.act(obs_tensor, history)
         actions = self.unscale_action(scaled_actions)
