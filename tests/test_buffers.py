@@ -6,6 +6,7 @@ import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
 from conftest import assert_buffer_matches_logs, env_logs
@@ -210,3 +211,32 @@ def test_bad_buffer_arguments(counting_env_fn):
         MultiViewReplayBuffer(100, env.observation_space, env.action_space, optimize_memory_usage=True)
     with pytest.raises(ValueError, match="history_length must be at least 1"):
         MultiViewReplayBuffer(100, env.observation_space, env.action_space, history_length=0)
+
+
+def test_load_replay_buffer_checks_before_installing(tmp_path, counting_env_fn):
+    env = make_vec_env(counting_env_fn, n_envs=2, seed=5)
+    model = make_model(env, buffer_size=2 * 30)
+    model.learn(20)
+    model.save_replay_buffer(tmp_path / "good.pkl")
+    make_model(make_vec_env(counting_env_fn, n_envs=1), buffer_size=30).save_replay_buffer(tmp_path / "one_env.pkl")
+    pendulum = make_vec_env("Pendulum-v1", n_envs=2)
+    MVRL("MlpMultiViewPolicy", pendulum, history_length=HISTORY, buffer_size=60).save_replay_buffer(tmp_path / "pendulum.pkl")
+    plain = ReplayBuffer(30, env.observation_space, env.action_space, n_envs=2)
+    save_to_pkl(tmp_path / "plain.pkl", plain)
+    other = make_model(make_vec_env(counting_env_fn, n_envs=2, seed=6), buffer_size=2 * 30)
+    installed = other.replay_buffer
+    for name, match in [
+        ("plain.pkl", "holds a ReplayBuffer"),
+        ("one_env.pkl", "n_envs=1, the model 2"),
+        ("pendulum.pkl", "has observation_space="),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            other.load_replay_buffer(tmp_path / name)
+        assert other.replay_buffer is installed
+    longer = MVRL("MlpMultiViewPolicy", other.get_env(), history_length=HISTORY + 1, buffer_size=60, policy_kwargs=SMALL_NET)
+    installed = longer.replay_buffer
+    with pytest.raises(ValueError, match=f"history_length={HISTORY}, the model {HISTORY + 1}"):
+        longer.load_replay_buffer(tmp_path / "good.pkl")
+    assert longer.replay_buffer is installed
+    other.load_replay_buffer(tmp_path / "good.pkl")
+    assert other.replay_buffer.pos == 10
