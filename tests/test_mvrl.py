@@ -11,6 +11,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -279,3 +280,80 @@ def test_load_applies_the_exploration_noise(tmp_path):
     MVRL("MlpMultiViewPolicy", "Pendulum-v1", action_noise=noise, **SMALL).save(tmp_path / "given")
     np.testing.assert_allclose(MVRL.load(tmp_path / "given", exploration_noise=0.3).action_noise._sigma, [0.7])
     np.testing.assert_allclose(MVRL.load(tmp_path / "default", action_noise=noise).action_noise._sigma, [0.7])
+
+
+TINY_POLICY = dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8)
+
+
+def filled_model(env, **kwargs) -> MVRL:
+    """A tiny MVRL whose buffer holds 64 steps of random actions, ready for train() calls."""
+    kwargs = {"policy_kwargs": TINY_POLICY, "history_length": 3, "cluster_sample_ratio": 0.0, "seed": 0, **kwargs}
+    model = MVRL("MlpMultiViewPolicy", env, learning_starts=10**9, batch_size=16, **kwargs)
+    model.learn(64)
+    return model
+
+
+@pytest.mark.parametrize("share", [True, False])
+def test_actor_loss_trains_only_the_actor(counting_env_fn, share):
+    env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
+    model = filled_model(env, policy_delay=1, policy_kwargs={**TINY_POLICY, "share_features_extractor": share})
+    critic_encoder = list(model.critic.features_extractor.parameters())
+    grads = {}
+
+    def record(name, optimizer):
+        step = optimizer.step
+
+        def recording_step(*args, **kwargs):
+            grads[name] = [None if p.grad is None else p.grad.clone() for p in critic_encoder]
+            if not share:
+                grads["actor_encoder"] = [p.grad for p in model.actor.features_extractor.parameters()]
+            return step(*args, **kwargs)
+
+        optimizer.step = recording_step
+
+    record("critic", model.critic.optimizer)
+    record("actor", model.actor.optimizer)
+    model.train(gradient_steps=1, batch_size=16)
+    # Between the critic step and the actor step, only the actor loss ran backward: the critic's encoder got nothing
+    assert any(g is not None and g.abs().sum() > 0 for g in grads["critic"])
+    for after_critic, after_actor in zip(grads["critic"], grads["actor"], strict=True):
+        assert (after_critic is None and after_actor is None) or th.equal(after_critic, after_actor)
+    if not share:
+        # The actor's own encoder is what the actor loss trains
+        assert all(g is not None for g in grads["actor_encoder"])
+        assert any(g.abs().sum() > 0 for g in grads["actor_encoder"])
+
+
+def test_targets_move_only_by_polyak_every_policy_delay_updates(counting_env_fn):
+    env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
+    model = filled_model(env, policy_delay=3, tau=0.1)
+    targets = [*model.critic_target.parameters(), *model.actor_target.parameters()]
+    online = [*model.critic.parameters(), *model.actor.parameters()]
+    assert len(targets) == len(online)
+    for update in range(1, 7):
+        before = [p.detach().clone() for p in targets]
+        model.train(gradient_steps=1, batch_size=16)
+        if update % 3:
+            assert all(th.equal(a, b) for a, b in zip(before, targets, strict=True)), update
+        else:
+            for old, new, source in zip(before, targets, online, strict=True):
+                th.testing.assert_close(new, old + 0.1 * (source.detach() - old))
+            assert not all(th.equal(a, b) for a, b in zip(before, targets, strict=True))
+
+
+@pytest.mark.parametrize(
+    "p_terminate, handle_timeout, bootstraps", [(1.0, True, False), (0.0, True, True), (0.0, False, False)]
+)
+def test_terminations_do_not_bootstrap(counting_env_fn, p_terminate, handle_timeout, bootstraps):
+    # One-step episodes: terminated (p_terminate=1) or truncated (max_steps=1)
+    env = make_vec_env(lambda: counting_env_fn(p_terminate=p_terminate, max_steps=1), n_envs=1, seed=0)
+    model = filled_model(env, replay_buffer_kwargs={"handle_timeout_termination": handle_timeout})
+    buffer = model.replay_buffer
+    data = buffer.get_samples(np.arange(buffer.pos), np.zeros(buffer.pos, dtype=int))
+    np.testing.assert_array_equal(data.dones.numpy(), np.full((buffer.pos, 1), float(not bootstraps)))
+    # Target critics that value everything at 1e6: a bootstrapped target is about 1e6, an unbootstrapped one the reward
+    model.critic_target.forward = lambda features, actions: (th.full((len(actions), 1), 1e6),) * 2
+    model.set_logger(Logger(None, []))
+    model.train(gradient_steps=1, batch_size=16)
+    critic_loss = model.logger.name_to_value["train/critic_loss"]
+    assert (critic_loss > 1e10) == bootstraps, critic_loss
