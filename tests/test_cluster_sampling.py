@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.save_util import save_to_pkl
 
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
 
@@ -25,10 +26,11 @@ def filled_buffer(counting_env_fn, ratio: float, size: int = 200, n_envs: int = 
     return buffer
 
 
-def small_mvrl(env, history_length: int = 3, **kwargs) -> MVRL:
+def small_mvrl(env, history_length: int = 3, policy_kwargs: dict | None = None, **kwargs) -> MVRL:
     """An MVRL with a tiny policy, quick to cluster; ``kwargs`` override the short schedule."""
     schedule = {"learning_starts": 20, "batch_size": 16, **kwargs}
-    return MVRL("MlpMultiViewPolicy", env, history_length=history_length, policy_kwargs=SMALL_POLICY, **schedule)
+    policy_kwargs = policy_kwargs or SMALL_POLICY
+    return MVRL("MlpMultiViewPolicy", env, history_length=history_length, policy_kwargs=policy_kwargs, **schedule)
 
 
 def imbalanced_labels(n: int) -> np.ndarray:
@@ -86,6 +88,8 @@ def test_unlabelled_never_in_cluster_part_and_small_clusters_repeat(counting_env
     # Slots 0 and 1 were overwritten: cluster 1 is gone, cluster 0 takes the whole share
     assert buffer.labels[0, 0] == -1 and np.all(buffer.labels.reshape(-1)[buffer.sample_per_cluster(20)] == 0)
     buffer.set_labels(np.r_[np.ones(2), np.zeros(48)].astype(int))
+    # 10 draws from a cluster of 2 all land on one member 1 time in 512: seeded
+    np.random.seed(0)
     flat = buffer.sample_per_cluster(20)
     ones = flat[buffer.labels.reshape(-1)[flat] == 1]
     assert len(ones) == 10 and len(np.unique(ones)) == 2
@@ -112,9 +116,21 @@ def test_mvrl_clusters_on_schedule_and_logs(tmp_path, counting_env_fn):
         seed=0,
     )
     model.set_logger(configure(str(tmp_path), ["csv"]))
+    batch_sizes = []
+    sample = model.replay_buffer.sample
+
+    def recording_sample(batch_size, env=None):
+        batch_sizes.append((model.num_timesteps, batch_size))
+        return sample(batch_size, env)
+
+    model.replay_buffer.sample = recording_sample
     model.learn(340, log_interval=1)
     # 2 envs: 340 steps -> clusterings at 100, 200, 300
     assert model._n_clusterings == 3
+    # The paper's growth: 32 * (k + 8) // 8 after k clusterings (the clustering of a step runs before its update)
+    expected = {step: 32 * (8 + min(3, step // 100)) // 8 for step, _ in batch_sizes}
+    assert batch_sizes == [(step, expected[step]) for step, _ in batch_sizes]
+    assert {size for _, size in batch_sizes} == {32, 36, 40, 44}
     labels = model.replay_buffer.labels[: model.replay_buffer.size()]
     # Transitions added after the last clustering (steps 300..340 -> 20 slots) are unlabelled
     assert (labels == -1).sum() == 2 * 20 and set(np.unique(labels[labels >= 0])) <= {0, 1, 2}
@@ -171,6 +187,15 @@ def test_loaded_buffer_samples_with_the_model_ratio(tmp_path, counting_env_fn):
     other = small_mvrl(env, cluster_sample_ratio=0.0)
     other.load_replay_buffer(tmp_path / "buffer")
     assert other.replay_buffer.cluster_sample_ratio == 0.0
+    # And MVRL.load(..., cluster_sample_ratio=0) with its buffer: batches are uniform over imbalanced clusters
+    labelled = filled_buffer(counting_env_fn, ratio=0.5, size=400, n_envs=1)
+    labelled.set_labels(imbalanced_labels(400))
+    save_to_pkl(tmp_path / "labelled", labelled)
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=env, cluster_sample_ratio=0.0)
+    loaded.load_replay_buffer(tmp_path / "labelled")
+    counts = np.bincount(batch_clusters(loaded.replay_buffer, 2000), minlength=3) / 2000
+    np.testing.assert_allclose(counts, [0.8, 0.15, 0.05], atol=0.04)
     mismatched = small_mvrl(env, history_length=4)
     with pytest.raises(ValueError, match="history_length=3"):
         mismatched.load_replay_buffer(tmp_path / "buffer")
@@ -196,3 +221,23 @@ def test_clustering_waits_for_as_many_transitions_as_clusters(counting_env_fn):
     # Due at step 2 with only 2 stored transitions for 3 clusters: it runs at step 3, then at 5, 7 and 9
     assert model._n_clusterings == 4
     assert (model.replay_buffer.labels[:9] >= 0).all()
+
+
+@pytest.mark.parametrize("views", [("present", "future"), ("history", "future"), ("history", "present"), ("history",), ("present",)])
+def test_clustering_with_each_view_ablated(counting_env_fn, views):
+    model = small_mvrl(
+        make_vec_env(counting_env_fn, n_envs=1, seed=0),
+        cluster_freq=40,
+        cluster_sample_ratio=0.5,
+        policy_kwargs={**SMALL_POLICY, "views": views},
+        seed=0,
+    )
+    model.learn(80)
+    assert model._n_clusterings == 2
+    labels = model.replay_buffer.labels[:80, 0]
+    assert set(np.unique(labels)) == {0, 1, 2}
+    # The clustering views: the history encoding only with a history view; present and future always
+    names = [key.removeprefix("cluster/view_weight_") for key in model.logger.name_to_value if "view_weight" in key]
+    assert names == (["history"] if "history" in views else []) + ["present", "future"]
+    weights = [model.logger.name_to_value[f"cluster/view_weight_{name}"] for name in names]
+    assert sum(weights) == pytest.approx(1.0)
