@@ -240,3 +240,34 @@ def test_load_replay_buffer_checks_before_installing(tmp_path, counting_env_fn):
     assert longer.replay_buffer is installed
     other.load_replay_buffer(tmp_path / "good.pkl")
     assert other.replay_buffer.pos == 10
+
+
+@pytest.mark.parametrize("restart", [False, True])
+def test_save_load_and_train_on_keeps_windows_and_schedule(tmp_path, counting_env_fn, restart):
+    env = make_vec_env(counting_env_fn, n_envs=2, seed=7)
+    # 40 slots per env for 90 steps per env: the loaded buffer wraps around while training on
+    model = make_model(env, buffer_size=2 * 40, cluster_freq=50, cluster_sample_ratio=0.5)
+    model.learn(120)
+    assert (model._n_clusterings, model._last_clustering_step) == (2, 100)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    logs = env_logs(env)
+    if restart:
+        # As in a new process: new envs, which SB3 resets (force_reset=True)
+        env = make_vec_env(counting_env_fn, n_envs=2, seed=8)
+        loaded = MVRL.load(tmp_path / "model", env=env)
+    else:
+        # The same envs, whose episodes go on (force_reset=False)
+        loaded = MVRL.load(tmp_path / "model", env=env, force_reset=False)
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    np.testing.assert_array_equal(loaded.replay_buffer.labels, model.replay_buffer.labels)
+    loaded.learn(60, reset_num_timesteps=False)
+    # The schedule goes on: one more clustering, at step 150
+    assert (loaded._n_clusterings, loaded._last_clustering_step, loaded.num_timesteps) == (3, 150, 180)
+    if restart:
+        logs = [old + new for old, new in zip(logs, env_logs(env), strict=True)]
+    else:
+        logs = env_logs(env)
+        # Episodes went on across the load: some windows hold steps from before it
+        assert any(step.observation[1] > 0 for log in env_logs(env) for step in log[60:61])
+    assert assert_buffer_matches_logs(loaded.replay_buffer, logs) == 2 * 40
