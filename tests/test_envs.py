@@ -378,6 +378,11 @@ def test_bad_input() -> None:
         RemovePosition(cheetah, indices=[1, 1])
     with pytest.raises(ValueError, match=r"would remove all 17 dimensions"):
         RemoveVelocity(cheetah, indices=range(17))
+    for empty in ([], (), np.array([], dtype=int)):
+        with pytest.raises(ValueError, match=r"indices is empty, so the wrapper would remove nothing"):
+            RemovePosition(cheetah, indices=empty)
+    with pytest.raises(ValueError, match=r"would remove nothing"):
+        gym.make("HopperNoVel-v5", indices=[])
     with pytest.raises(TypeError, match=r"indices must be ints"):
         RemoveVelocity(cheetah, indices=[1.0])
     with pytest.raises(TypeError, match=r"indices must be a sequence of ints"):
@@ -404,13 +409,20 @@ ORDER_SCRIPT = textwrap.dedent(
         if sys.argv[1] == "zoo_first":
             import rl_zoo3.import_envs
             import sb3_mvrl
+        elif sys.argv[1] == "sb3_mvrl_zoo":
+            import sb3_mvrl
+            import sb3_mvrl.zoo
         else:
             import sb3_mvrl
             import rl_zoo3.import_envs
         importlib.reload(sb3_mvrl.envs)
         assert sb3_mvrl.envs.register_pomdp_envs() == []
     bad = [w for w in caught if "sb3_mvrl" in w.filename or "registration" in w.filename or "Overriding" in str(w.message)]
-    assert not bad, [str(w.message) for w in bad]
+    # Imported after sb3_mvrl, rl_zoo3 replaces the PendulumNoVel-v1 registered in its absence (gymnasium warns);
+    # sb3_mvrl.zoo removes it before importing rl_zoo3
+    overriding = ["Overriding environment PendulumNoVel-v1"] if sys.argv[1] == "sb3_mvrl_first" else []
+    assert [m for m in overriding if any(m in str(w.message) for w in bad)] == overriding
+    assert len(bad) == len(overriding), [str(w.message) for w in bad]
     spec = gym.spec("PendulumNoVel-v1")
     assert spec.entry_point.__module__ == "rl_zoo3.import_envs", spec.entry_point
     # rl-zoo3's variant zeroes the velocity instead of dropping it
@@ -422,8 +434,46 @@ ORDER_SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.mark.parametrize("order", ["zoo_first", "sb3_mvrl_first"])
+@pytest.mark.parametrize("order", ["zoo_first", "sb3_mvrl_first", "sb3_mvrl_zoo"])
 def test_import_order_with_rl_zoo3(order: str) -> None:
     result = subprocess.run([sys.executable, "-c", ORDER_SCRIPT, order], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().endswith("ok")
+
+
+NO_ZOO_SCRIPT = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    import gymnasium as gym
+    import sb3_mvrl
+
+    env = gym.make("PendulumNoVel-v1")
+    assert "rl_zoo3" not in sys.modules, "rl_zoo3 was imported"
+    base = gym.make("Pendulum-v1")
+    assert env.observation_space == base.observation_space
+    obs, base_obs = env.reset(seed=3)[0], base.reset(seed=3)[0]
+    steps = 0
+    while True:
+        # The RL Zoo's MaskVelocityWrapper: the angular velocity zeroed, the rest as the base env
+        np.testing.assert_array_equal(obs, base_obs * np.array([1, 1, 0], dtype=np.float32))
+        action = np.array([np.sin(steps)], dtype=np.float32)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        base_obs, base_reward, *_ = base.step(action)
+        assert reward == base_reward
+        steps += 1
+        if terminated or truncated:
+            break
+    assert steps == 200 and truncated
+    import rl_zoo3.wrappers
+    zoo = rl_zoo3.wrappers.MaskVelocityWrapper(gym.make("Pendulum-v1"))
+    np.testing.assert_array_equal(env.reset(seed=4)[0], zoo.reset(seed=4)[0])
+    print("ok")
+    """
+)
+
+
+def test_pendulum_no_vel_without_rl_zoo3() -> None:
+    result = subprocess.run([sys.executable, "-c", NO_ZOO_SCRIPT], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().endswith("ok")

@@ -3,6 +3,7 @@
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from sb3_mvrl.envs.wrappers import (
     OBSERVATION_LAYOUTS,
@@ -27,10 +28,12 @@ DEFAULT_PARAMS: dict[str, dict[str, float]] = {"flicker": {"p": 0.2}, "noise": {
 BASE_ENV_IDS: tuple[str, ...] = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5", "Pendulum-v1")
 # Suffix of the registered id -> kind
 VARIANTS: dict[str, str] = {"NoVel": "novel", "NoPos": "nopos", "Flicker": "flicker", "Noise": "noise", "Missing": "missing"}
-# Ids that rl-zoo3 registers itself (PendulumNoVel-v1 zeroes the velocity instead of dropping it): never registered here
+# Ids that rl-zoo3 registers itself (PendulumNoVel-v1 zeroes the velocity instead of dropping it): not variants of
+# ours, registered here only when absent, with the RL Zoo's behaviour, so that they work without importing rl_zoo3
 EXTERNAL_IDS: frozenset[str] = frozenset({"PendulumNoVel-v1"})
 
 ENTRY_POINT = "sb3_mvrl.envs.registration:pomdp_entry_point"
+MASK_VELOCITY_ENTRY_POINT = "sb3_mvrl.envs.registration:mask_velocity_entry_point"
 
 
 def pomdp_env_id(env_id: str, variant: str) -> str:
@@ -138,12 +141,36 @@ def pomdp_entry_point(env_id: str, kind: str, render_mode: str | None = None, **
     return KINDS[kind](env, **wrapper_kwargs)
 
 
+def mask_velocity_entry_point(env_id: str, render_mode: str | None = None) -> gym.Env:
+    """
+    Entry point of the RL Zoo's ``NoVel`` ids when rl_zoo3 has not registered them: the base env with its velocity
+    dimensions zeroed, the observation space unchanged, as ``rl_zoo3.wrappers.MaskVelocityWrapper`` does.
+
+    :param env_id: Base gymnasium id
+    :param render_mode: Render mode of the base env
+    :return: The wrapped env
+    """
+    env = gym.make(env_id, render_mode=render_mode)
+    mask = np.ones(env.observation_space.shape, dtype=env.observation_space.dtype)
+    mask[list(OBSERVATION_LAYOUTS[env_id].velocity)] = 0.0
+    return gym.wrappers.TransformObservation(env, lambda observation: observation * mask, env.observation_space)
+
+
+def unregister_zoo_envs() -> None:
+    """Remove the ids of ``EXTERNAL_IDS`` registered here, before rl_zoo3 registers its own (it would warn)."""
+    for env_id in EXTERNAL_IDS:
+        if env_id in gym.registry and gym.registry[env_id].entry_point == MASK_VELOCITY_ENTRY_POINT:
+            del gym.registry[env_id]
+
+
 def register_pomdp_envs() -> list[str]:
     """
     Register the ids of ``POMDP_ENV_IDS`` with gymnasium (done on ``import sb3_mvrl``).
 
     Ids that are already registered (by an earlier call or by another package) are left untouched, so calling
-    this again neither warns nor overrides anything.
+    this again neither warns nor overrides anything. The RL Zoo's ``PendulumNoVel-v1`` is registered too when
+    absent (see ``mask_velocity_entry_point``); importing ``rl_zoo3.import_envs`` afterwards replaces it with
+    the RL Zoo's own, and ``sb3_mvrl.zoo`` removes it first so that gymnasium does not warn.
 
     :return: The ids registered by this call
     """
@@ -153,13 +180,17 @@ def register_pomdp_envs() -> list[str]:
             continue
         for variant, kind in VARIANTS.items():
             env_id = pomdp_env_id(base, variant)
-            if env_id in EXTERNAL_IDS or env_id in gym.registry:
+            if env_id in gym.registry:
                 continue
-            gym.register(
-                id=env_id,
-                entry_point=ENTRY_POINT,
-                kwargs=_registered_kwargs(base, kind),
-                max_episode_steps=gym.registry[base].max_episode_steps,
-            )
+            if env_id in EXTERNAL_IDS:
+                # As rl_zoo3.import_envs registers it: the base env's TimeLimit inside, none added
+                gym.register(id=env_id, entry_point=MASK_VELOCITY_ENTRY_POINT, kwargs={"env_id": base})
+            else:
+                gym.register(
+                    id=env_id,
+                    entry_point=ENTRY_POINT,
+                    kwargs=_registered_kwargs(base, kind),
+                    max_episode_steps=gym.registry[base].max_episode_steps,
+                )
             registered.append(env_id)
     return registered

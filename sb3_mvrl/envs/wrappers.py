@@ -133,6 +133,8 @@ class _DropDimensions(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             if not 0 <= index < size:
                 raise ValueError(f"{name}: index {index} is out of range for an observation of {size} dimensions")
             removed.append(int(index))
+        if not removed:
+            raise ValueError(f"{name}: indices is empty, so the wrapper would remove nothing: pass the dimensions to remove")
         if len(set(removed)) != len(removed):
             raise ValueError(f"{name}: indices contain duplicates: {removed}")
         if len(removed) == size:

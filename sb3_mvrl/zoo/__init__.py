@@ -6,9 +6,14 @@ Command line: ``python -m sb3_mvrl.zoo train|enjoy|record_video|plot ...`` or, f
 ``python train.py ...`` and ``python enjoy.py ...``.
 """
 
-from sb3_mvrl.zoo.cli import enjoy, main, plot, record_video, train
-from sb3_mvrl.zoo.hyperparams_opt import convert_mvrl_params, sample_mvrl_params
-from sb3_mvrl.zoo.registration import (
+from sb3_mvrl.envs.registration import unregister_zoo_envs
+
+# Before the RL Zoo is imported (below): it registers its own PendulumNoVel-v1 and would warn over ours
+unregister_zoo_envs()
+
+from sb3_mvrl.zoo.cli import enjoy, main, plot, record_video, train  # noqa: E402
+from sb3_mvrl.zoo.hyperparams_opt import convert_mvrl_params, sample_mvrl_params  # noqa: E402
+from sb3_mvrl.zoo.registration import (  # noqa: E402
     HYPERPARAMS_ENV_VAR,
     ZOO_ALGOS,
     default_config,
