@@ -339,3 +339,38 @@ def test_entry_builds(algo: str, env_id: str, tmp_path: Path):
     action, _ = model.predict(observation, episode_start=np.ones(1, dtype=bool), deterministic=True)
     assert action.shape == (1, *model.action_space.shape)
     model.get_env().close()
+
+
+def test_train_continues_with_the_replay_buffer_and_its_windows(tmp_path: Path):
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    log_folder = tmp_path / "logs"
+    run(*train_command(["train.py"], "mvrl", 1, log_folder), "--save-replay-buffer")
+    first = log_folder / "mvrl" / f"{ENV_ID}_1"
+    output = run(
+        *train_command(["train.py"], "mvrl", 2, log_folder), "-i", str(first / f"{ENV_ID}.zip"), "--save-replay-buffer"
+    )
+    assert "Loading pretrained agent" in output and "Loading replay buffer" in output
+    before = load_from_pkl(first / "replay_buffer.pkl")
+    after = load_from_pkl(log_folder / "mvrl" / f"{ENV_ID}_2" / "replay_buffer.pkl")
+    # The first run's 150 transitions, then the continuation's 150
+    assert (before.pos, after.pos, after.history_length) == (150, 300, 4)
+    for name in ("observations", "next_observations", "actions", "rewards", "episode_steps"):
+        np.testing.assert_array_equal(getattr(after, name)[:150], getattr(before, name)[:150])
+    # Each window holds exactly the earlier steps of its episode: a step k back belongs iff every stored next
+    # observation in between is the following stored observation (a reset never continues the terminal one)
+    samples = after.get_samples(np.arange(300), np.zeros(300, dtype=int))
+    linked = np.r_[False, np.all(after.next_observations[:299, 0] == after.observations[1:300, 0], axis=1)]
+    expected = np.zeros((300, 4), dtype=np.float32)
+    for t in range(300):
+        back = 0
+        while back < 4 and t - back > 0 and linked[t - back]:
+            back += 1
+        expected[t, 4 - back :] = 1.0
+    np.testing.assert_array_equal(samples.history_mask.numpy(), expected)
+    # The continuation reset the envs: its first transition starts an episode, with an empty window
+    assert after.episode_steps[150, 0] == 0 and expected[150].sum() == 0 and expected[151].sum() == 1
+    window = samples.history_observations.numpy()
+    for t in range(1, 300):
+        for k in range(1, int(expected[t].sum()) + 1):
+            np.testing.assert_array_equal(window[t, 4 - k], after.observations[t - k, 0])
