@@ -76,6 +76,21 @@ class ExpectedSample(NamedTuple):
     truncated: bool
 
 
+def window(log: list[Step], newest: int, step: int, first_stored: int, history_length: int) -> tuple[np.ndarray, ...]:
+    """
+    The (observations, scaled actions, mask) of the ``history_length`` steps of ``log`` that end at index ``newest``,
+    oldest first: a step k back is real iff it is of the same episode (k <= ``step``, the step of ``newest`` in its
+    episode) and still stored (index >= ``first_stored``).
+    """
+    observations = np.zeros((history_length, 3), dtype=np.float32)
+    actions = np.zeros((history_length, 2), dtype=np.float32)
+    mask = np.zeros(history_length, dtype=np.float32)
+    for i, back in enumerate(range(history_length - 1, -1, -1)):
+        if back <= step and newest - back >= first_stored:
+            observations[i], actions[i], mask[i] = log[newest - back].observation, log[newest - back].action / 2, 1.0
+    return observations, actions, mask
+
+
 def expected_samples(logs: list[list[Step]], size: int, history_length: int) -> dict[tuple[float, float], ExpectedSample]:
     """
     The transitions that a replay buffer of ``size`` slots per env must still hold after storing every step of
@@ -95,22 +110,13 @@ def expected_samples(logs: list[list[Step]], size: int, history_length: int) -> 
         first_stored = max(0, len(log) - size)
         for g in range(first_stored, len(log)):
             step = int(log[g].observation[1])
-
-            def window(newest: int, g: int = g, step: int = step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-                # The history_length steps that end at g - newest, oldest first
-                observations = np.zeros((history_length, 3), dtype=np.float32)
-                actions = np.zeros((history_length, 2), dtype=np.float32)
-                mask = np.zeros(history_length, dtype=np.float32)
-                for i, back in enumerate(range(history_length - 1 + newest, newest - 1, -1)):
-                    if back <= step and g - back >= first_stored:
-                        observations[i], actions[i], mask[i] = log[g - back].observation, log[g - back].action / 2, 1.0
-                return observations, actions, mask
-
+            # The windows that end one step before g (history) and at g (next history)
+            history, next_history = (window(log, g - newest, step - newest, first_stored, history_length) for newest in (1, 0))
             entry = log[g]
             key = (float(entry.observation[0]), float(entry.observation[1]))
             assert key not in expected
             expected[key] = ExpectedSample(
-                *window(1), *window(0), entry.next_observation, entry.reward, entry.terminated, entry.truncated
+                *history, *next_history, entry.next_observation, entry.reward, entry.terminated, entry.truncated
             )
     return expected
 
@@ -143,12 +149,18 @@ def assert_buffer_matches_logs(buffer, logs: list[list[Step]], env=None) -> int:
             np.testing.assert_array_equal(getattr(samples, f"{name}_mask")[i].numpy(), mask, err_msg=f"{name} {key}")
             observations = norm_obs(getattr(truth, f"{name}_observations")) * mask[:, None]
             np.testing.assert_allclose(
-                getattr(samples, f"{name}_observations")[i].numpy(), observations, rtol=1e-5, atol=1e-6, err_msg=f"{name} {key}"
+                getattr(samples, f"{name}_observations")[i].numpy(),
+                observations,
+                rtol=1e-5,
+                atol=1e-6,
+                err_msg=f"{name} {key}",
             )
             np.testing.assert_allclose(
                 getattr(samples, f"{name}_actions")[i].numpy(), getattr(truth, f"{name}_actions"), atol=1e-6, err_msg=key
             )
-        np.testing.assert_allclose(samples.next_observations[i].numpy(), norm_obs(truth.next_observation), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            samples.next_observations[i].numpy(), norm_obs(truth.next_observation), rtol=1e-5, atol=1e-6
+        )
         reward = truth.reward if env is None else env.normalize_reward(np.array([truth.reward]))[0]
         np.testing.assert_allclose(samples.rewards[i].item(), reward, rtol=1e-5, atol=1e-5)
         done = truth.terminated or (truth.truncated and not buffer.handle_timeout_termination)

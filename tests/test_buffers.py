@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 import torch as th
+from conftest import assert_buffer_matches_logs, env_logs
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
-from conftest import assert_buffer_matches_logs, env_logs
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
 
 HISTORY = 5

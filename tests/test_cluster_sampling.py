@@ -223,7 +223,9 @@ def test_clustering_waits_for_as_many_transitions_as_clusters(counting_env_fn):
     assert (model.replay_buffer.labels[:9] >= 0).all()
 
 
-@pytest.mark.parametrize("views", [("present", "future"), ("history", "future"), ("history", "present"), ("history",), ("present",)])
+@pytest.mark.parametrize(
+    "views", [("present", "future"), ("history", "future"), ("history", "present"), ("history",), ("present",)]
+)
 def test_clustering_with_each_view_ablated(counting_env_fn, views):
     model = small_mvrl(
         make_vec_env(counting_env_fn, n_envs=1, seed=0),

@@ -171,7 +171,8 @@ def test_views_and_sharing_ablations(views, share):
     model.batch_size = 16
     model.learn(60)
     after = list(model.critic.features_extractor.parameters())
-    # The critic's encoder is trained in every configuration
+    # The critic's encoder is trained in every configuration (by the critic and future losses only, as
+    # test_actor_loss_trains_only_the_actor checks: a changed parameter cannot tell which loss moved it)
     assert any(not th.equal(a, b) for a, b in zip(before, after, strict=True))
 
 

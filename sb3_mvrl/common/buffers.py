@@ -8,7 +8,6 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
-
 # Cluster labels: -1 (unlabelled) or a cluster index, so at most MAX_CLUSTERS clusters
 LABEL_DTYPE = np.int16
 MAX_CLUSTERS = int(np.iinfo(LABEL_DTYPE).max) + 1
