@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 import torch as th
+from conftest import assert_buffer_matches_logs, env_logs
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
@@ -132,17 +134,43 @@ def test_truncation_bootstraps_but_window_ends(counting_env_fn):
 
 def test_vecnormalize_windows(counting_env_fn):
     env = VecNormalize(make_vec_env(counting_env_fn, n_envs=2, seed=4), norm_reward=True)
-    model = make_model(env, buffer_size=200)
-    model.learn(80)
-    buffer = model.replay_buffer
-    slots = np.arange(buffer.pos)
-    envs = np.ones_like(slots)
-    samples = buffer.get_samples(slots, envs, env=env)
-    mask = samples.history_mask.numpy()
-    window_slots, _ = buffer.window_indices(slots, envs)
-    raw = buffer.observations[window_slots[:, :-1], envs[:, None]]
-    np.testing.assert_allclose(samples.history_observations.numpy(), env.normalize_obs(raw) * mask[..., None], rtol=1e-6)
-    np.testing.assert_allclose(samples.observations.numpy(), env.normalize_obs(buffer.observations[slots, envs]), rtol=1e-6)
+    # 2 x 60 slots for 80 steps per env: the buffer wraps around
+    model = make_model(env, buffer_size=2 * 60)
+    model.learn(160)
+    assert model.replay_buffer.full
+    # Observations, next observations and rewards normalised with the current statistics, padding exactly zero
+    assert assert_buffer_matches_logs(model.replay_buffer, env_logs(env), env=env) == 2 * 60
+
+
+def run_case(rng: np.random.Generator, counting_env_fn) -> int:
+    """One random run (no training: random actions), compared with the envs' logs; returns the transitions checked."""
+    n_envs, history_length = int(rng.integers(1, 4)), int(rng.integers(1, 7))
+    steps = int(rng.integers(5, 60))
+    # Per-env buffer smaller or larger than the run
+    size = int(rng.integers(2, 2 * steps))
+    p_terminate, max_steps = float(rng.choice([0.0, 0.1, 0.4])), int(rng.integers(1, 16))
+    env = make_vec_env(lambda: counting_env_fn(p_terminate, max_steps), n_envs=n_envs, seed=int(rng.integers(1000)))
+    model = MVRL(
+        "MlpMultiViewPolicy",
+        env,
+        buffer_size=size * n_envs,
+        history_length=history_length,
+        learning_starts=10**9,
+        cluster_sample_ratio=0.0,
+        replay_buffer_kwargs={"handle_timeout_termination": bool(rng.random() < 0.8)},
+        policy_kwargs=SMALL_NET,
+        seed=int(rng.integers(1000)),
+    )
+    model.learn(steps * n_envs)
+    # A second call continues the episodes or resets the envs
+    model.learn(int(rng.integers(1, 30)) * n_envs, reset_num_timesteps=bool(rng.random() < 0.5))
+    return assert_buffer_matches_logs(model.replay_buffer, env_logs(env))
+
+
+def test_windows_match_the_env_logs_in_random_runs(counting_env_fn):
+    rng = np.random.default_rng(0)
+    checked = sum(run_case(rng, counting_env_fn) for _ in range(150))
+    assert checked > 5_000
 
 
 def test_memory_per_transition_independent_of_history_length(counting_env_fn):
@@ -183,3 +211,63 @@ def test_bad_buffer_arguments(counting_env_fn):
         MultiViewReplayBuffer(100, env.observation_space, env.action_space, optimize_memory_usage=True)
     with pytest.raises(ValueError, match="history_length must be at least 1"):
         MultiViewReplayBuffer(100, env.observation_space, env.action_space, history_length=0)
+
+
+def test_load_replay_buffer_checks_before_installing(tmp_path, counting_env_fn):
+    env = make_vec_env(counting_env_fn, n_envs=2, seed=5)
+    model = make_model(env, buffer_size=2 * 30)
+    model.learn(20)
+    model.save_replay_buffer(tmp_path / "good.pkl")
+    make_model(make_vec_env(counting_env_fn, n_envs=1), buffer_size=30).save_replay_buffer(tmp_path / "one_env.pkl")
+    pendulum = make_vec_env("Pendulum-v1", n_envs=2)
+    MVRL("MlpMultiViewPolicy", pendulum, history_length=HISTORY, buffer_size=60).save_replay_buffer(tmp_path / "pendulum.pkl")
+    plain = ReplayBuffer(30, env.observation_space, env.action_space, n_envs=2)
+    save_to_pkl(tmp_path / "plain.pkl", plain)
+    other = make_model(make_vec_env(counting_env_fn, n_envs=2, seed=6), buffer_size=2 * 30)
+    installed = other.replay_buffer
+    for name, match in [
+        ("plain.pkl", "holds a ReplayBuffer"),
+        ("one_env.pkl", "n_envs=1, the model 2"),
+        ("pendulum.pkl", "has observation_space="),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            other.load_replay_buffer(tmp_path / name)
+        assert other.replay_buffer is installed
+    longer = MVRL("MlpMultiViewPolicy", other.get_env(), history_length=HISTORY + 1, buffer_size=60, policy_kwargs=SMALL_NET)
+    installed = longer.replay_buffer
+    with pytest.raises(ValueError, match=f"history_length={HISTORY}, the model {HISTORY + 1}"):
+        longer.load_replay_buffer(tmp_path / "good.pkl")
+    assert longer.replay_buffer is installed
+    other.load_replay_buffer(tmp_path / "good.pkl")
+    assert other.replay_buffer.pos == 10
+
+
+@pytest.mark.parametrize("restart", [False, True])
+def test_save_load_and_train_on_keeps_windows_and_schedule(tmp_path, counting_env_fn, restart):
+    env = make_vec_env(counting_env_fn, n_envs=2, seed=7)
+    # 40 slots per env for 90 steps per env: the loaded buffer wraps around while training on
+    model = make_model(env, buffer_size=2 * 40, cluster_freq=50, cluster_sample_ratio=0.5)
+    model.learn(120)
+    assert (model._n_clusterings, model._last_clustering_step) == (2, 100)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    logs = env_logs(env)
+    if restart:
+        # As in a new process: new envs, which SB3 resets (force_reset=True)
+        env = make_vec_env(counting_env_fn, n_envs=2, seed=8)
+        loaded = MVRL.load(tmp_path / "model", env=env)
+    else:
+        # The same envs, whose episodes go on (force_reset=False)
+        loaded = MVRL.load(tmp_path / "model", env=env, force_reset=False)
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    np.testing.assert_array_equal(loaded.replay_buffer.labels, model.replay_buffer.labels)
+    loaded.learn(60, reset_num_timesteps=False)
+    # The schedule goes on: one more clustering, at step 150
+    assert (loaded._n_clusterings, loaded._last_clustering_step, loaded.num_timesteps) == (3, 150, 180)
+    if restart:
+        logs = [old + new for old, new in zip(logs, env_logs(env), strict=True)]
+    else:
+        logs = env_logs(env)
+        # Episodes went on across the load: some windows hold steps from before it
+        assert any(step.observation[1] > 0 for log in env_logs(env) for step in log[60:61])
+    assert assert_buffer_matches_logs(loaded.replay_buffer, logs) == 2 * 40
