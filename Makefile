@@ -1,4 +1,5 @@
-# Every target creates .venv on first use: torch 2.13.0 (the CPU wheel) first, then the package with its test and docs extras.
+# Every target creates .venv on first use: torch 2.13.0 (the CPU wheel) first, then the package with its test, docs and
+# cluster (Ray, for the benchmark runner's test) extras.
 VENV ?= .venv
 PYTHON := $(VENV)/bin/python
 SEED ?= 1
@@ -13,7 +14,7 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(PYTHON) || python3 -m venv $(VENV)
 	$(PYTHON) -m pip install --quiet --upgrade pip
 	$(PYTHON) -m pip install --quiet torch==2.13.0
-	$(PYTHON) -m pip install --quiet -e ".[tests,docs]"
+	$(PYTHON) -m pip install --quiet -e ".[tests,docs,cluster]"
 	touch $@
 
 # Trains MVRL on PendulumNoVel-v1 (30k steps) and prints the evaluation returns at the end

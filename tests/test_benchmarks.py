@@ -78,3 +78,61 @@ def test_ray_backend_runs_a_suite(tmp_path: Path):
         assert (record["algo"], record["seed"], record["steps"], record["threads"]) == (job.algo, 1, 400, 1)
         config = dict(yaml.load((folder / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
         assert config["learning_starts"] == 100 and config["buffer_size"] == 1_000
+
+
+def fake_run(
+    results: Path, folder: str, env: str, seed: int, returns: list[float], steps: int = 20_000, name: str = ""
+) -> None:
+    """A results folder as run.py writes it, with made-up evaluations."""
+    out = results / folder / f"{env}_{seed}"
+    out.mkdir(parents=True)
+    timesteps = np.arange(1, len(returns) + 1) * steps // len(returns)
+    np.savez(out / "evaluations.npz", timesteps=timesteps, results=np.repeat(np.array(returns)[:, None], 10, axis=1))
+    record = {"algo": folder.split("/")[-1], "name": name or folder.split("/")[-1], "env": env, "seed": seed, "steps": steps}
+    record.update(
+        hyperparams={}, seconds=40.0, threads=1, commit="abc1234", machine="x86_64 test", date="2026-12-13T00:00:00+00:00"
+    )
+    (out / "run.json").write_text(json.dumps(record))
+
+
+def test_report_pages(tmp_path: Path):
+    import report
+
+    results, docs = tmp_path / "results", tmp_path / "docs"
+    docs.mkdir()
+    for seed in range(1, 6):
+        fake_run(results, "mvrl", "HalfCheetahNoVel-v5", seed, [0.0] * 5 + [100.0 * seed])
+        fake_run(results, "td3", "HalfCheetahNoVel-v5", seed, [0.0] * 5 + [10.0 * seed])
+        fake_run(results, "oracle", "HalfCheetah-v5", seed, [0.0] * 5 + [1000.0])
+        fake_run(results, "mvrl", "HalfCheetah-v5", seed, [0.0] * 5 + [900.0])
+        fake_run(results, "ablation/mvrl_no_future", "HalfCheetahNoVel-v5", seed, [50.0] * 6, name="mvrl_no_future")
+    page = report.benchmarks_page(results, docs)
+    # Final means 300 and 30, std across seeds 141.4 and 14.1; last 5: mean of evaluations 2 to 6; 2 s per 1k steps
+    assert "| mvrl | 1, 2, 3, 4, 5 | 300.0 ± 141.4 | 60.0 ± 28.3 | 2.0 | 0.30 |" in page
+    assert "| td3 | 1, 2, 3, 4, 5 | 30.0 ± 14.1 | 6.0 ± 2.8 | 2.0 | 0.03 |" in page
+    # The oracle of the task, the no-regret table, the ablation beside the default, rliable with 5 seeds
+    assert "| oracle | 1, 2, 3, 4, 5 | 1000.0 ± 0.0 |" in page and "### HalfCheetah-v5, 20,000 steps" in page
+    assert "| mvrl | 1, 2, 3, 4, 5 | 900.0 ± 0.0 | 180.0 ± 0.0 | 2.0 | 0.90 |" in page
+    assert "| mvrl_no_future | 1, 2, 3, 4, 5 | 50.0 ± 0.0 |" in page
+    assert "| td3 | 30.0 [" in page.split("P(MVRL > algorithm)")[1]
+    assert "- torch threads per run: 1" in page and "- commits: abc1234" in page
+    assert (docs / "benchmarks_HalfCheetahNoVel-v5.png").stat().st_size > 1000
+    assert not (docs / "benchmarks_HalfCheetah-v5.png").exists()
+
+
+def test_tuning_table_replaces_only_between_markers(tmp_path: Path):
+    import report
+
+    results = tmp_path / "results"
+    fake_run(results, "tuning/v0", "PendulumNoVel-v1", 10, [-900.0, -300.0], name="v0")
+    fake_run(results, "tuning/v0", "PendulumNoVel-v1", 11, [-800.0, -200.0], name="v0")
+    fake_run(results, "tuning/new", "PendulumNoVel-v1", 10, [-500.0, -150.0], name="new")
+    design = tmp_path / "design.md"
+    design.write_text("before\n<!-- tuning:begin -->\nold\n<!-- tuning:end -->\nafter\n")
+    report.replace_between(design, "tuning", report.tuning_table(results))
+    text = design.read_text()
+    assert text.startswith("before\n<!-- tuning:begin -->\n") and text.endswith("<!-- tuning:end -->\nafter\n")
+    assert "old" not in text
+    # Best final mean first
+    assert text.index("| new |") < text.index("| v0 |")
+    assert "| v0 | `{}` | 10: -300, 11: -200 | -250 | -550 |" in text
