@@ -11,6 +11,7 @@ Training time per step is measured on the same model for ``--train-steps`` steps
 
 import argparse
 import json
+import subprocess
 import time
 from pathlib import Path
 
@@ -39,9 +40,11 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--train-steps", type=int, default=1_000)
+    parser.add_argument("--cluster-freq", type=int, nargs="+", default=[100_000], help="schedules to report the share for")
     parser.add_argument("--out", type=Path, default=None, help="append the results as JSON lines")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     for size in args.sizes:
         model = MVRL(
             "MlpMultiViewPolicy",
@@ -68,9 +71,12 @@ def main() -> None:
             "machine": machine(),
             "cluster_seconds": round(cluster_seconds, 2),
             "train_seconds_per_step": round(train_seconds_per_step, 4),
-            "cluster_share_of_wall_time": round(
-                cluster_seconds / (cluster_seconds + model.cluster_freq * train_seconds_per_step), 4
-            ),
+            # The share of wall time one clustering takes, every cluster_freq training steps
+            "cluster_share_of_wall_time": {
+                str(freq): round(cluster_seconds / (cluster_seconds + freq * train_seconds_per_step), 4)
+                for freq in args.cluster_freq
+            },
+            "commit": commit,
             "cluster_sizes": sizes.tolist(),
         }
         print(json.dumps(result), flush=True)

@@ -138,7 +138,14 @@ def tuning_jobs() -> list[Job]:
         "pendulum_cluster": {"cluster_freq": 3_000},
         "pendulum_cluster_off": {"cluster_freq": 3_000, "cluster_sample_ratio": 0.0},
         "pendulum_future_action": {"cluster_freq": 3_000, "policy_kwargs": {"future_action": True}},
-        "pendulum_history_lr": {"cluster_freq": 3_000, "history_learning_rate": 1e-4},
+        # The fix for the regret on fully observed tasks: the heads at TD3's rate, the history encoder slower
+        "pendulum_history_lr": {"cluster_freq": 3_000, "learning_rate": 1e-3, "history_learning_rate": 1e-4},
+        "pendulum_gain": {
+            "cluster_freq": 3_000,
+            "learning_rate": 1e-3,
+            "history_learning_rate": 1e-4,
+            "policy_kwargs": {"history_gain": 0.1},
+        },
     }
     cheetah = {
         "cheetah_td3": None,
