@@ -17,9 +17,9 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m pip install --quiet -e ".[tests,docs,cluster]"
 	touch $@
 
-# Trains MVRL on PendulumNoVel-v1 (30k steps) and prints the evaluation returns at the end
+# Trains MVRL on PendulumNoVel-v1 (30k steps, the quick suite's job) and prints its final evaluation returns
 train: setup
-	$(PYTHON) benchmarks/pendulum_novel.py --variants default --seeds $(SEED) --out logs/pendulum_novel.jsonl
+	$(PYTHON) benchmarks/run.py quick --only mvrl --seeds $(SEED) --results logs/results
 
 test: setup
 	$(PYTHON) -m pytest tests -q
