@@ -158,17 +158,25 @@ def tuning_jobs() -> list[Job]:
             "history_learning_rate": 1e-4,
             "policy_kwargs": {"history_gain": 0.1},
         },
+        # The candidate default, clustering 10 times as in the benchmark
+        "cheetah_new": {
+            "cluster_freq": MUJOCO_CLUSTER_FREQ,
+            "learning_rate": 1e-3,
+            "history_learning_rate": 1e-4,
+            "policy_kwargs": {"history_gain": 0.1},
+        },
     }
+    # The long runs first, so that two workers finish together
     jobs = [
-        Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
-        for seed in (10, 11, 12)
-        for name, overrides in pendulum.items()
+        Job("td3" if overrides is None else "mvrl", "HalfCheetah-v5", seed, MUJOCO_STEPS, name, overrides or {}, "tuning")
+        for name, overrides in cheetah.items()
+        for seed in (100, 101)
     ]
-    for seed in (100, 101):
-        for name, overrides in cheetah.items():
-            algo = "td3" if overrides is None else "mvrl"
-            jobs.append(Job(algo, "HalfCheetah-v5", seed, MUJOCO_STEPS, name, overrides or {}, "tuning"))
-    return jobs
+    return jobs + [
+        Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
+        for name, overrides in pendulum.items()
+        for seed in (10, 11, 12)
+    ]
 
 
 SUITES = ("quick", "mujoco", "ablation", "full", "tuning", "smoke")
