@@ -126,45 +126,43 @@ def mvrl_schedule(algo: str, steps: int) -> dict[str, Any]:
     return {"cluster_freq": steps // 10} if algo == "mvrl" and steps < 1_000_000 else {}
 
 
+# The heads at TD3's rate, the history encoder slower, its features starting near closed
+REGRET_FIX: dict[str, Any] = {"learning_rate": 1e-3, "history_learning_rate": 1e-4, "policy_kwargs": {"history_gain": 0.1}}
+
+
+def with_fix(**overrides: Any) -> dict[str, Any]:
+    """:data:`REGRET_FIX` with ``overrides`` (``policy_kwargs`` merged)."""
+    policy_kwargs = {**REGRET_FIX["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
+    return {**REGRET_FIX, **overrides, "policy_kwargs": policy_kwargs}
+
+
 def tuning_jobs() -> list[Job]:
     """
     The method's tuning runs, on tuning seeds only (never 1 to 5, which the benchmark reports).
 
     :return: the jobs
     """
+    # cluster_freq 1e6 (1e5 on Pendulum) never clusters within the budget: clustering inactive, as published
+    off = 1_000_000
+    cheetah = {
+        "cheetah_td3": None,
+        "cheetah_v0": {"cluster_freq": off},
+        "cheetah_lr": {"cluster_freq": off, "learning_rate": 1e-3},
+        "cheetah_history_lr": {"cluster_freq": off, "learning_rate": 1e-3, "history_learning_rate": 1e-4},
+        "cheetah_gain": with_fix(cluster_freq=off),
+        "cheetah_gain0": with_fix(cluster_freq=off, policy_kwargs={"history_gain": 0.0}),
+        "cheetah_gain0_tau": with_fix(cluster_freq=off, tau=0.005, policy_kwargs={"history_gain": 0.0}),
+        # The candidate default, clustering 10 times as in the benchmark
+        "cheetah_new": with_fix(cluster_freq=MUJOCO_CLUSTER_FREQ),
+    }
     pendulum = {
-        # The published default: cluster_freq 1e5 never clusters within 30k steps
         "pendulum_v0": {"cluster_freq": 100_000},
         "pendulum_cluster": {"cluster_freq": 3_000},
         "pendulum_cluster_off": {"cluster_freq": 3_000, "cluster_sample_ratio": 0.0},
         "pendulum_future_action": {"cluster_freq": 3_000, "policy_kwargs": {"future_action": True}},
-        # The fix for the regret on fully observed tasks: the heads at TD3's rate, the history encoder slower
         "pendulum_history_lr": {"cluster_freq": 3_000, "learning_rate": 1e-3, "history_learning_rate": 1e-4},
-        "pendulum_gain": {
-            "cluster_freq": 3_000,
-            "learning_rate": 1e-3,
-            "history_learning_rate": 1e-4,
-            "policy_kwargs": {"history_gain": 0.1},
-        },
-    }
-    cheetah = {
-        "cheetah_td3": None,
-        "cheetah_v0": {"cluster_freq": 1_000_000},
-        "cheetah_lr": {"cluster_freq": 1_000_000, "learning_rate": 1e-3},
-        "cheetah_history_lr": {"cluster_freq": 1_000_000, "learning_rate": 1e-3, "history_learning_rate": 1e-4},
-        "cheetah_gain": {
-            "cluster_freq": 1_000_000,
-            "learning_rate": 1e-3,
-            "history_learning_rate": 1e-4,
-            "policy_kwargs": {"history_gain": 0.1},
-        },
-        # The candidate default, clustering 10 times as in the benchmark
-        "cheetah_new": {
-            "cluster_freq": MUJOCO_CLUSTER_FREQ,
-            "learning_rate": 1e-3,
-            "history_learning_rate": 1e-4,
-            "policy_kwargs": {"history_gain": 0.1},
-        },
+        "pendulum_gain": with_fix(cluster_freq=3_000),
+        "pendulum_gain0": with_fix(cluster_freq=3_000, policy_kwargs={"history_gain": 0.0}),
     }
     # The long runs first, so that two workers finish together
     jobs = [
