@@ -152,6 +152,9 @@ def tuning_jobs() -> list[Job]:
         "cheetah_gain": with_fix(cluster_freq=off),
         "cheetah_gain0": with_fix(cluster_freq=off, policy_kwargs={"history_gain": 0.0}),
         "cheetah_gain0_tau": with_fix(cluster_freq=off, tau=0.005, policy_kwargs={"history_gain": 0.0}),
+        "cheetah_gain0_no_future": with_fix(
+            cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": ("history", "present")}
+        ),
         # The candidate default, clustering 10 times as in the benchmark
         "cheetah_new": with_fix(cluster_freq=MUJOCO_CLUSTER_FREQ),
     }

@@ -198,7 +198,10 @@ class MultiViewExtractor(nn.Module):
         return self.present_net(observations) if "present" in self.views else observations
 
     def history_parameters(self) -> list[nn.Parameter]:
-        """The history encoder's parameters (GRU and LayerNorm): the ones ``history_learning_rate`` applies to."""
+        """
+        :return: the history encoder's parameters (GRU and LayerNorm), the ones ``history_learning_rate`` applies to;
+            none without a history view
+        """
         if "history" not in self.views:
             return []
         return [*self.history_gru.parameters(), *self.history_norm.parameters()]
