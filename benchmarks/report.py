@@ -265,15 +265,16 @@ def tuning_table(results: Path) -> str:
         lines += [
             f"{env}, {steps:,} steps:",
             "",
-            "| variant | settings | final return per seed | final, mean | mean of the last 5 evaluations |",
-            "|---|---|---|---|---|",
+            "| variant | settings passed | commit | final return per seed | final, mean | mean of the last 5 evaluations |",
+            "|---|---|---|---|---|---|",
         ]
         for name in sorted(named, key=lambda name: -summary(named[name])["final"]):
             runs = named[name]
             row = summary(runs)
             settings = json.dumps(runs[0].record["hyperparams"]).replace("|", "/") or "{}"
             per_seed = ", ".join(f"{run.record['seed']}: {run.returns[-1]:.0f}" for run in runs)
-            lines.append(f"| {name} | `{settings}` | {per_seed} | {row['final']:.0f} | {row['last5']:.0f} |")
+            commits = ", ".join(sorted({run.record["commit"] for run in runs}))
+            lines.append(f"| {name} | `{settings}` | {commits} | {per_seed} | {row['final']:.0f} | {row['last5']:.0f} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -126,14 +126,21 @@ def mvrl_schedule(algo: str, steps: int) -> dict[str, Any]:
     return {"cluster_freq": steps // 10} if algo == "mvrl" and steps < 1_000_000 else {}
 
 
-# The heads at TD3's rate, the history encoder slower, its features starting near closed
+# The defaults before tuning (commit a562d46): one learning rate for everything, history features at unit scale
+PUBLISHED: dict[str, Any] = {"learning_rate": 3e-4, "history_learning_rate": None, "policy_kwargs": {"history_gain": 1.0}}
+# The fix for the regret on fully observed tasks, now the default: the heads at TD3's rate, the history encoder
+# slower, its features starting near closed
 REGRET_FIX: dict[str, Any] = {"learning_rate": 1e-3, "history_learning_rate": 1e-4, "policy_kwargs": {"history_gain": 0.1}}
 
 
-def with_fix(**overrides: Any) -> dict[str, Any]:
-    """:data:`REGRET_FIX` with ``overrides`` (``policy_kwargs`` merged)."""
-    policy_kwargs = {**REGRET_FIX["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
-    return {**REGRET_FIX, **overrides, "policy_kwargs": policy_kwargs}
+def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
+    """
+    :param base: :data:`PUBLISHED` or :data:`REGRET_FIX`
+    :param overrides: settings that replace the base's (``policy_kwargs`` merged)
+    :return: the variant's hyperparameters, every tuned setting explicit so that they do not follow the defaults
+    """
+    policy_kwargs = {**base["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
+    return {**base, **overrides, "policy_kwargs": policy_kwargs}
 
 
 def tuning_jobs() -> list[Job]:
@@ -146,26 +153,26 @@ def tuning_jobs() -> list[Job]:
     off = 1_000_000
     cheetah = {
         "cheetah_td3": None,
-        "cheetah_v0": {"cluster_freq": off},
-        "cheetah_lr": {"cluster_freq": off, "learning_rate": 1e-3},
-        "cheetah_history_lr": {"cluster_freq": off, "learning_rate": 1e-3, "history_learning_rate": 1e-4},
-        "cheetah_gain": with_fix(cluster_freq=off),
-        "cheetah_gain0": with_fix(cluster_freq=off, policy_kwargs={"history_gain": 0.0}),
-        "cheetah_gain0_tau": with_fix(cluster_freq=off, tau=0.005, policy_kwargs={"history_gain": 0.0}),
-        "cheetah_gain0_no_future": with_fix(
-            cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": ("history", "present")}
+        "cheetah_v0": settings(PUBLISHED, cluster_freq=off),
+        "cheetah_lr": settings(PUBLISHED, cluster_freq=off, learning_rate=1e-3),
+        "cheetah_history_lr": settings(PUBLISHED, cluster_freq=off, learning_rate=1e-3, history_learning_rate=1e-4),
+        "cheetah_gain": settings(REGRET_FIX, cluster_freq=off),
+        "cheetah_gain0": settings(REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0}),
+        "cheetah_gain0_tau": settings(REGRET_FIX, cluster_freq=off, tau=0.005, policy_kwargs={"history_gain": 0.0}),
+        "cheetah_gain0_no_future": settings(
+            REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": ("history", "present")}
         ),
-        # The candidate default, clustering 10 times as in the benchmark
-        "cheetah_new": with_fix(cluster_freq=MUJOCO_CLUSTER_FREQ),
+        # The new default, clustering 10 times as in the benchmark
+        "cheetah_new": settings(REGRET_FIX, cluster_freq=MUJOCO_CLUSTER_FREQ),
     }
     pendulum = {
-        "pendulum_v0": {"cluster_freq": 100_000},
-        "pendulum_cluster": {"cluster_freq": 3_000},
-        "pendulum_cluster_off": {"cluster_freq": 3_000, "cluster_sample_ratio": 0.0},
-        "pendulum_future_action": {"cluster_freq": 3_000, "policy_kwargs": {"future_action": True}},
-        "pendulum_history_lr": {"cluster_freq": 3_000, "learning_rate": 1e-3, "history_learning_rate": 1e-4},
-        "pendulum_gain": with_fix(cluster_freq=3_000),
-        "pendulum_gain0": with_fix(cluster_freq=3_000, policy_kwargs={"history_gain": 0.0}),
+        "pendulum_v0": settings(PUBLISHED, cluster_freq=100_000),
+        "pendulum_cluster": settings(PUBLISHED, cluster_freq=3_000),
+        "pendulum_cluster_off": settings(PUBLISHED, cluster_freq=3_000, cluster_sample_ratio=0.0),
+        "pendulum_future_action": settings(PUBLISHED, cluster_freq=3_000, policy_kwargs={"future_action": True}),
+        "pendulum_history_lr": settings(PUBLISHED, cluster_freq=3_000, learning_rate=1e-3, history_learning_rate=1e-4),
+        "pendulum_gain": settings(REGRET_FIX, cluster_freq=3_000),
+        "pendulum_gain0": settings(REGRET_FIX, cluster_freq=3_000, policy_kwargs={"history_gain": 0.0}),
     }
     # The long runs first, so that two workers finish together
     jobs = [

@@ -135,4 +135,4 @@ def test_tuning_table_replaces_only_between_markers(tmp_path: Path):
     assert "old" not in text
     # Best final mean first
     assert text.index("| new |") < text.index("| v0 |")
-    assert "| v0 | `{}` | 10: -300, 11: -200 | -250 | -550 |" in text
+    assert "| v0 | `{}` | abc1234 | 10: -300, 11: -200 | -250 | -550 |" in text

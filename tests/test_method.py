@@ -196,7 +196,7 @@ def test_history_learning_rate_reaches_exactly_the_history_encoder(counting_env_
 
 
 def test_history_learning_rate_defaults_to_the_learning_rate(counting_env_fn):
-    model = make_model(counting_env_fn, learning_rate=7e-4, learning_starts=20, batch_size=16)
+    model = make_model(counting_env_fn, learning_rate=7e-4, history_learning_rate=None, learning_starts=20, batch_size=16)
     model.learn(40)
     assert [group["lr"] for group in model.critic.optimizer.param_groups] == pytest.approx([7e-4, 7e-4])
 

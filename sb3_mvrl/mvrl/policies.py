@@ -112,7 +112,7 @@ class MultiViewExtractor(nn.Module):
         present_dim: int = 32,
         future_dim: int = 32,
         future_action: bool = False,
-        history_gain: float = 1.0,
+        history_gain: float = 0.1,
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
         super().__init__()
@@ -399,7 +399,7 @@ class MultiViewPolicy(BasePolicy):
         present_dim: int = 32,
         future_dim: int = 32,
         future_action: bool = False,
-        history_gain: float = 1.0,
+        history_gain: float = 0.1,
         share_features_extractor: bool = True,
         n_critics: int = 2,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
