@@ -494,10 +494,11 @@ class MVRL(OffPolicyAlgorithm):
 
             # The critic loss and the future head's auxiliary loss train the critic's encoder end to end
             features = self.critic.features_extractor(*current)
-            critic_loss = sum(F.mse_loss(q, target_q_values) for q in self.critic(features, data.actions))
+            # One pass gives the Q-values and the future prediction they read (the critic's action-aware head)
+            q_values, prediction = self.critic.q_values_and_prediction(features, data.actions)
+            critic_loss = sum(F.mse_loss(q, target_q_values) for q in q_values)
             assert isinstance(critic_loss, th.Tensor)
             loss = critic_loss
-            prediction = self.critic.future_prediction(features, data.actions)
             if prediction is not None:
                 critic_future_loss = future_loss(prediction, data.next_observations, data.rewards)
                 future_losses.append(critic_future_loss.item())

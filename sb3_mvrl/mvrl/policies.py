@@ -306,11 +306,12 @@ class MultiViewCritic(nn.Module):
             [nn.Sequential(*create_mlp(input_dim, 1, net_arch, activation_fn)) for _ in range(n_critics)]
         )
 
-    def _q_input(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def _q_input(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
         q_input = th.cat([features, actions], dim=1)
-        if self.future_head is not None:
-            q_input = th.cat([q_input, self.future_head(q_input)], dim=1)
-        return q_input
+        if self.future_head is None:
+            return q_input, self.features_extractor.future_prediction(features)
+        prediction = self.future_head(q_input)
+        return th.cat([q_input, prediction], dim=1), prediction
 
     def forward(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """
@@ -318,8 +319,21 @@ class MultiViewCritic(nn.Module):
         :param actions: (batch, action_dim), scaled to [-1, 1]
         :return: one (batch, 1) Q-value per Q-network
         """
-        q_input = self._q_input(features, actions)
-        return tuple(q_net(q_input) for q_net in self.q_networks)
+        return self.q_values_and_prediction(features, actions)[0]
+
+    def q_values_and_prediction(
+        self, features: th.Tensor, actions: th.Tensor
+    ) -> tuple[tuple[th.Tensor, ...], th.Tensor | None]:
+        """
+        The Q-values and the future prediction they were computed with, in one pass (the training step needs both).
+
+        :param features: the critic encoder's features
+        :param actions: (batch, action_dim), scaled to [-1, 1]
+        :return: one (batch, 1) Q-value per Q-network, and the (batch, obs_dim + 1) prediction (None without a
+            future view)
+        """
+        q_input, prediction = self._q_input(features, actions)
+        return tuple(q_net(q_input) for q_net in self.q_networks), prediction
 
     def q1_forward(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
@@ -329,7 +343,7 @@ class MultiViewCritic(nn.Module):
         :param actions: (batch, action_dim), scaled to [-1, 1]
         :return: (batch, 1) Q-values
         """
-        return self.q_networks[0](self._q_input(features, actions))
+        return self.q_networks[0](self._q_input(features, actions)[0])
 
     def future_prediction(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor | None:
         """
@@ -339,9 +353,7 @@ class MultiViewCritic(nn.Module):
         :param actions: (batch, action_dim)
         :return: (batch, obs_dim + 1), or None without a future view
         """
-        if self.future_head is None:
-            return self.features_extractor.future_prediction(features)
-        return self.future_head(th.cat([features, actions], dim=1))
+        return self._q_input(features, actions)[1]
 
 
 class MultiViewPolicy(BasePolicy):
