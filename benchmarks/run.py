@@ -159,6 +159,8 @@ def tuning_jobs() -> list[Job]:
         "cheetah_gain": settings(REGRET_FIX, cluster_freq=off),
         "cheetah_gain0": settings(REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0}),
         "cheetah_tau": settings(REGRET_FIX, cluster_freq=off, tau=0.005),
+        # The future head as an auxiliary loss only: its prediction is no input of the actor and the critic
+        "cheetah_aux_future": settings(REGRET_FIX, cluster_freq=off, policy_kwargs={"future_features": False}),
         "cheetah_gain0_no_future": settings(
             REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": ("history", "present")}
         ),

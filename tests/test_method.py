@@ -116,6 +116,26 @@ def test_cluster_replay_buffer_recovers_planted_clusters(counting_env_fn, kind):
     assert adjusted_rand_score(truth[planted], labels[planted]) >= 0.9
 
 
+def assert_future_loss_trains_the_head(model: MVRL) -> None:
+    """Train on transitions whose next observation depends on the action: the future head's error must halve."""
+    policy, extractor = model.policy, model.critic.features_extractor
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        obs, action = rng.normal(size=3), rng.uniform(-1, 1, size=2)
+        add(model, obs, np.r_[obs[:1] + action.sum(), obs[1:]], action, action[0], True)
+
+    def head_error() -> float:
+        data = model.replay_buffer.get_samples(np.arange(300), np.zeros(300, dtype=int))
+        with th.no_grad():
+            window = (data.history_observations, data.history_actions, data.history_mask)
+            prediction = policy.critic.future_prediction(extractor(data.observations, *window), data.actions)
+            return future_loss(prediction, data.next_observations, data.rewards).item()
+
+    before = head_error()
+    model.train(gradient_steps=300, batch_size=64)
+    assert head_error() < 0.5 * before
+
+
 def test_future_action_head(counting_env_fn, tmp_path):
     model = make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, "future_action": True}, learning_rate=3e-3)
     policy = model.policy
@@ -132,21 +152,7 @@ def test_future_action_head(counting_env_fn, tmp_path):
     assert not th.allclose(q_first, q_second)
 
     # The auxiliary loss trains the head: its error on the stored transitions falls
-    rng = np.random.default_rng(0)
-    for _ in range(300):
-        obs, action = rng.normal(size=3), rng.uniform(-1, 1, size=2)
-        add(model, obs, np.r_[obs[:1] + action.sum(), obs[1:]], action, action[0], True)
-
-    def head_error() -> float:
-        data = model.replay_buffer.get_samples(np.arange(300), np.zeros(300, dtype=int))
-        with th.no_grad():
-            window = (data.history_observations, data.history_actions, data.history_mask)
-            prediction = policy.critic.future_prediction(extractor(data.observations, *window), data.actions)
-            return future_loss(prediction, data.next_observations, data.rewards).item()
-
-    before = head_error()
-    model.train(gradient_steps=300, batch_size=64)
-    assert head_error() < 0.5 * before
+    assert_future_loss_trains_the_head(model)
     assert "train/future_loss" in model.logger.name_to_value
 
     model.save(tmp_path / "model")
@@ -231,3 +237,41 @@ def test_warns_when_clustering_never_runs(counting_env_fn):
         warnings.simplefilter("always")
         model.learn(5_000)
     assert not [w for w in caught if "clustering" in str(w.message)] and model._n_clusterings == 2
+
+
+@pytest.mark.parametrize("future_action", [False, True])
+def test_future_prediction_kept_out_of_the_features(counting_env_fn, future_action, tmp_path):
+    policy_kwargs = {**SMALL_POLICY, "future_action": future_action, "future_features": False}
+    model = make_model(counting_env_fn, policy_kwargs=policy_kwargs, learning_rate=3e-3)
+    policy = model.policy
+    extractor = policy.critic.features_extractor
+    head = policy.critic.future_head if future_action else extractor.future_head
+    assert head is not None
+    # Actor and Q-networks read history and present only
+    features_dim = SMALL_POLICY["history_hidden_size"] + SMALL_POLICY["present_dim"]
+    assert extractor.features_dim == features_dim and policy.actor.mu[0].in_features == features_dim
+    assert policy.critic.q_networks[0][0].in_features == features_dim + 2
+    features, actions = th.randn(4, features_dim), th.rand(4, 2) * 2 - 1
+    q_before = policy.critic.q1_forward(features, actions)
+    prediction_before = policy.critic.future_prediction(features, actions)
+    with th.no_grad():
+        for parameter in head.parameters():
+            parameter.add_(1.0)
+    th.testing.assert_close(policy.critic.q1_forward(features, actions), q_before)
+    assert prediction_before.shape == (4, 4)
+    assert not th.allclose(policy.critic.future_prediction(features, actions), prediction_before)
+
+    # The head is still trained, and its loss reaches the encoder
+    assert_future_loss_trains_the_head(model)
+    sample = model.replay_buffer.get_samples(np.arange(8), np.zeros(8, dtype=int))
+    window = (sample.history_observations, sample.history_actions, sample.history_mask)
+    policy.zero_grad()
+    prediction = policy.critic.future_prediction(extractor(sample.observations, *window), sample.actions)
+    future_loss(prediction, sample.next_observations, sample.rewards).backward()
+    assert extractor.present_net[0].weight.grad.abs().sum() > 0
+
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=model.get_env())
+    assert not loaded.policy.future_features and not loaded.policy.critic.features_extractor.future_features
+    for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
+        assert th.equal(a, b), name

@@ -85,8 +85,9 @@ class MultiViewExtractor(nn.Module):
       as far as the losses find it useful, instead of entering the heads at unit scale however little it carries.
     - present: an MLP over the current observation.
     - future (unless ``future_action``, where the critic holds the future head): a head on (history, present)
-      that predicts the next observation and the reward, trained by :func:`future_loss`; the prediction is
-      the last ``obs_dim + 1`` features.
+      that predicts the next observation and the reward, trained by :func:`future_loss`; with
+      ``future_features`` the prediction is the last ``obs_dim + 1`` features, otherwise the head only shapes
+      the encoder through its loss.
 
     :param observation_space: flat Box observation space
     :param action_space: Box action space
@@ -97,6 +98,7 @@ class MultiViewExtractor(nn.Module):
     :param present_dim: output width of the present MLP
     :param future_dim: width of the future embedding
     :param future_action: the future head conditions on the action and lives in the critic, not here
+    :param future_features: the future head's prediction is part of the features
     :param history_gain: initial gain of the history features' LayerNorm
     :param activation_fn: activation function
     """
@@ -112,6 +114,7 @@ class MultiViewExtractor(nn.Module):
         present_dim: int = 32,
         future_dim: int = 32,
         future_action: bool = False,
+        future_features: bool = True,
         history_gain: float = 0.1,
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
@@ -144,9 +147,11 @@ class MultiViewExtractor(nn.Module):
             self.present_net = nn.Sequential(nn.Linear(self.obs_dim, present_dim), activation_fn())
             features_dim += present_dim
         self.future_head: nn.Module | None = None
+        self.future_features = future_features
         if "future" in self.views and not future_action:
             self.future_head = make_future_head(features_dim, future_dim, self.obs_dim, activation_fn)
-            features_dim += self.obs_dim + 1
+            if future_features:
+                features_dim += self.obs_dim + 1
         self.features_dim = features_dim
 
     def encode_views(
@@ -208,12 +213,15 @@ class MultiViewExtractor(nn.Module):
 
     def future_prediction(self, features: th.Tensor) -> th.Tensor | None:
         """
-        The predicted (next observation, reward) within the features, if this encoder has the future head.
+        The predicted (next observation, reward), if this encoder has the future head: the last features, or
+        the head applied to them when the prediction is not part of the features.
 
         :param features: output of :meth:`forward`
         :return: (batch, obs_dim + 1), or None
         """
-        return None if self.future_head is None else features[:, -(self.obs_dim + 1) :]
+        if self.future_head is None:
+            return None
+        return features[:, -(self.obs_dim + 1) :] if self.future_features else self.future_head(features)
 
     def forward(
         self,
@@ -223,7 +231,8 @@ class MultiViewExtractor(nn.Module):
         history_mask: th.Tensor,
     ) -> th.Tensor:
         """
-        The fused features: the history and present embeddings, then the future head's prediction if it is here.
+        The fused features: the history and present embeddings, then the future head's prediction if it is here
+        and part of the features.
 
         :param observations: (batch, obs_dim)
         :param history_observations: (batch, n, obs_dim)
@@ -233,7 +242,7 @@ class MultiViewExtractor(nn.Module):
         """
         embeddings = self.encode_views(observations, history_observations, history_actions, history_mask)
         features = th.cat(list(embeddings.values()), dim=-1)
-        if self.future_head is not None:
+        if self.future_head is not None and self.future_features:
             features = th.cat([features, self.future_head(features)], dim=-1)
         return features
 
@@ -275,7 +284,7 @@ class MultiViewCritic(nn.Module):
 
     With ``future_dim`` set, the critic holds an action-aware future head (as TD7's state-action embedding):
     it predicts (next observation, reward) from the features and the action, and the Q-networks read that
-    prediction too.
+    prediction too when the encoder's ``future_features`` says so.
 
     :param features_extractor: the critic's encoder
     :param action_dim: dimension of the action
@@ -301,7 +310,8 @@ class MultiViewCritic(nn.Module):
         if future_dim is not None:
             obs_dim = features_extractor.obs_dim
             self.future_head = make_future_head(input_dim, future_dim, obs_dim, activation_fn)
-            input_dim += obs_dim + 1
+            if features_extractor.future_features:
+                input_dim += obs_dim + 1
         self.q_networks = nn.ModuleList(
             [nn.Sequential(*create_mlp(input_dim, 1, net_arch, activation_fn)) for _ in range(n_critics)]
         )
@@ -311,7 +321,9 @@ class MultiViewCritic(nn.Module):
         if self.future_head is None:
             return q_input, self.features_extractor.future_prediction(features)
         prediction = self.future_head(q_input)
-        return th.cat([q_input, prediction], dim=1), prediction
+        if self.features_extractor.future_features:
+            q_input = th.cat([q_input, prediction], dim=1)
+        return q_input, prediction
 
     def forward(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """
@@ -382,6 +394,8 @@ class MultiViewPolicy(BasePolicy):
     :param future_action: the future head conditions on the action: it sits in the critic and predicts
         (next observation, reward) from the critic's features and the action; the actor reads history and
         present features only. False: one action-free head in the encoder, read by actor and critic
+    :param future_features: the future head's prediction is an input of the heads (actor and critic, or the
+        Q-networks with ``future_action``); False: the head is an auxiliary loss only, that shapes the encoder
     :param history_gain: initial gain of the history features' LayerNorm (below 1: the history view starts
         near closed)
     :param share_features_extractor: whether the actor reads the critic's encoder (see above)
@@ -411,6 +425,7 @@ class MultiViewPolicy(BasePolicy):
         present_dim: int = 32,
         future_dim: int = 32,
         future_action: bool = False,
+        future_features: bool = True,
         history_gain: float = 0.1,
         share_features_extractor: bool = True,
         n_critics: int = 2,
@@ -448,6 +463,7 @@ class MultiViewPolicy(BasePolicy):
         self.present_dim = present_dim
         self.future_dim = future_dim
         self.future_action = future_action
+        self.future_features = future_features
         self.history_gain = history_gain
         self.share_features_extractor = share_features_extractor
         self.n_critics = n_critics
@@ -460,6 +476,7 @@ class MultiViewPolicy(BasePolicy):
             present_dim=present_dim,
             future_dim=future_dim,
             future_action=future_action,
+            future_features=future_features,
             history_gain=history_gain,
             activation_fn=activation_fn,
         )
@@ -531,6 +548,7 @@ class MultiViewPolicy(BasePolicy):
                 present_dim=self.present_dim,
                 future_dim=self.future_dim,
                 future_action=self.future_action,
+                future_features=self.future_features,
                 history_gain=self.history_gain,
                 share_features_extractor=self.share_features_extractor,
                 n_critics=self.n_critics,
