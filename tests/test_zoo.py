@@ -204,6 +204,7 @@ def test_sampler_builds_mvrl(monkeypatch: pytest.MonkeyPatch):
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
         assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]
         assert model.policy.future_action == trial.params["future_action"]
+        assert model.policy.future_features == trial.params["future_features"]
         assert "cluster_sample_ratio" not in inspect.signature(MVRL).parameters or "cluster_sample_ratio" in trial.params
 
     def with_clustering(policy, env, cluster_sample_ratio: float = 0.5):

@@ -32,7 +32,7 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     :return: keyword arguments for ``MVRL``
     """
     hyperparams = dict(sampled_params)
-    names = ("history_hidden_size", "history_chunk_size", "future_action")
+    names = ("history_hidden_size", "history_chunk_size", "future_action", "future_features")
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
     # gamma, batch size and net_arch names as for the RL Zoo's own off-policy algorithms
     hyperparams = convert_offpolicy_params(hyperparams)
@@ -66,9 +66,11 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
         # Window steps per GRU step; every sampled history_length is at least 5
         "history_chunk_size": trial.suggest_categorical("history_chunk_size", [1, 3, 5]),
-        # Weight of the future head's auxiliary loss, and whether the head (in the critic) sees the action
+        # Weight of the future head's auxiliary loss, whether the head (in the critic) sees the action, and
+        # whether its prediction is an input of the heads or an auxiliary loss only
         "future_coef": trial.suggest_float("future_coef", 0.01, 10.0, log=True),
         "future_action": trial.suggest_categorical("future_action", [False, True]),
+        "future_features": trial.suggest_categorical("future_features", [False, True]),
     }
     if "cluster_sample_ratio" in inspect.signature(MVRL).parameters:
         sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.0, 1.0)
