@@ -176,10 +176,15 @@ def tuning_jobs() -> list[Job]:
         "pendulum_gain": settings(REGRET_FIX, cluster_freq=3_000),
         "pendulum_gain0": settings(REGRET_FIX, cluster_freq=3_000, policy_kwargs={"history_gain": 0.0}),
     }
+    # The partially observed task: the published default and the new one keep the results there
+    cheetah_novel = {
+        "novelcheetah_v0": settings(PUBLISHED, cluster_freq=off),
+    }
     # The long runs first, so that two workers finish together
     jobs = [
-        Job("td3" if overrides is None else "mvrl", "HalfCheetah-v5", seed, MUJOCO_STEPS, name, overrides or {}, "tuning")
-        for name, overrides in cheetah.items()
+        Job("td3" if overrides is None else "mvrl", env, seed, MUJOCO_STEPS, name, overrides or {}, "tuning")
+        for env, variants in (("HalfCheetah-v5", cheetah), ("HalfCheetahNoVel-v5", cheetah_novel))
+        for name, overrides in variants.items()
         for seed in (100, 101)
     ]
     return jobs + [
