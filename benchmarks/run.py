@@ -133,9 +133,19 @@ PUBLISHED: dict[str, Any] = {"learning_rate": 3e-4, "history_learning_rate": Non
 REGRET_FIX: dict[str, Any] = {"learning_rate": 1e-3, "history_learning_rate": 1e-4, "policy_kwargs": {"history_gain": 0.1}}
 
 
+# The candidate new default: REGRET_FIX without the future head (on HalfCheetah-v5 it cost about 20% of the return,
+# as a feature or as an auxiliary loss alike); clustering keeps its three views, which do not depend on the head
+NO_FUTURE: dict[str, Any] = {**REGRET_FIX, "policy_kwargs": {**REGRET_FIX["policy_kwargs"], "views": ("history", "present")}}
+# REGRET_FIX with the future head, as in the defaults up to now
+WITH_FUTURE: dict[str, Any] = {
+    **REGRET_FIX,
+    "policy_kwargs": {**REGRET_FIX["policy_kwargs"], "views": ("history", "present", "future")},
+}
+
+
 def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
     """
-    :param base: :data:`PUBLISHED` or :data:`REGRET_FIX`
+    :param base: :data:`PUBLISHED`, :data:`REGRET_FIX`, :data:`NO_FUTURE` or :data:`WITH_FUTURE`
     :param overrides: settings that replace the base's (``policy_kwargs`` merged)
     :return: the variant's hyperparameters, every tuned setting explicit so that they do not follow the defaults
     """
@@ -164,8 +174,8 @@ def tuning_jobs() -> list[Job]:
         "cheetah_gain0_no_future": settings(
             REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": ("history", "present")}
         ),
-        # The new default, clustering 10 times as in the benchmark
-        "cheetah_new": settings(REGRET_FIX, cluster_freq=MUJOCO_CLUSTER_FREQ),
+        # The candidate new default, clustering 10 times as in the benchmark
+        "cheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
     }
     pendulum = {
         "pendulum_v0": settings(PUBLISHED, cluster_freq=100_000),
@@ -179,6 +189,10 @@ def tuning_jobs() -> list[Job]:
     # The partially observed task: the published default and the new one keep the results there
     cheetah_novel = {
         "novelcheetah_v0": settings(PUBLISHED, cluster_freq=off),
+        "novelcheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
+        "novelcheetah_new_off": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ, cluster_sample_ratio=0.0),
+        # Does the future head pay on the task whose observation lacks the velocities?
+        "novelcheetah_with_future": settings(WITH_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
     }
     # The long runs first, so that two workers finish together
     jobs = [
