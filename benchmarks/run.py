@@ -185,6 +185,7 @@ def tuning_jobs() -> list[Job]:
         "pendulum_history_lr": settings(PUBLISHED, cluster_freq=3_000, learning_rate=1e-3, history_learning_rate=1e-4),
         "pendulum_gain": settings(REGRET_FIX, cluster_freq=3_000),
         "pendulum_gain0": settings(REGRET_FIX, cluster_freq=3_000, policy_kwargs={"history_gain": 0.0}),
+        "pendulum_new": settings(NO_FUTURE, cluster_freq=3_000),
     }
     # The partially observed task: the published default and the new one keep the results there
     cheetah_novel = {
