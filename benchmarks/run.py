@@ -168,7 +168,6 @@ def tuning_jobs() -> list[Job]:
         "cheetah_history_lr": settings(PUBLISHED, cluster_freq=off, learning_rate=1e-3, history_learning_rate=1e-4),
         "cheetah_gain": settings(REGRET_FIX, cluster_freq=off),
         "cheetah_gain0": settings(REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0}),
-        "cheetah_tau": settings(REGRET_FIX, cluster_freq=off, tau=0.005),
         # The future head as an auxiliary loss only: its prediction is no input of the actor and the critic
         "cheetah_aux_future": settings(REGRET_FIX, cluster_freq=off, policy_kwargs={"future_features": False}),
         "cheetah_gain0_no_future": settings(
