@@ -191,8 +191,10 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_v0": settings(PUBLISHED, cluster_freq=off),
         "novelcheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
         "novelcheetah_new_off": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ, cluster_sample_ratio=0.0),
-        # Does the future head pay on the task whose observation lacks the velocities?
+        # Does the future head pay on the task whose observation lacks the velocities? With and without it, at the
+        # published settings and at the regret fix's
         "novelcheetah_with_future": settings(WITH_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
+        "novelcheetah_v0_no_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"views": ("history", "present")}),
     }
     # The long runs first, so that two workers finish together
     jobs = [
