@@ -17,6 +17,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
 from sb3_mvrl.common.history import push_history
+from sb3_mvrl.mvrl.policies import VIEWS
 
 SMALL = dict(
     learning_starts=50, batch_size=32, buffer_size=2_000, policy_kwargs=dict(net_arch=[32, 32], history_hidden_size=16)
@@ -197,6 +198,8 @@ class ImageObsEnv(gym.Env):
         (lambda: "Pendulum-v1", {"replay_buffer_class": ReplayBuffer}, "subclass of sb3_mvrl.MultiViewReplayBuffer"),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"views": ("past",)}}, "views must be distinct names"),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"views": ("future",)}}, "must contain 'history' or 'present'"),
+        (lambda: "Pendulum-v1", {"policy_kwargs": {"views": VIEWS[:2], "future_action": True}}, "add 'future' to views"),
+        (lambda: "Pendulum-v1", {"policy_kwargs": {"views": VIEWS[:2], "future_features": False}}, "add 'future' to views"),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"history_length": 3}}, "set it once"),
         (lambda: "Pendulum-v1", {"exploration_noise": -0.1}, "exploration_noise must be non-negative"),
         (lambda: "Pendulum-v1", {"target_policy_noise": -0.2}, "target_policy_noise must be non-negative"),
@@ -253,7 +256,8 @@ def test_forward_and_predict_without_state_act_on_an_empty_history():
         expected = policy.actor(policy.actor_features(th.as_tensor(obs), *(th.as_tensor(a) for a in empty)))
         th.testing.assert_close(policy(th.as_tensor(obs)), expected, rtol=0, atol=0)
         th.testing.assert_close(policy._predict(th.as_tensor(obs)), expected, rtol=0, atol=0)
-    np.testing.assert_allclose(policy.scale_action(model.predict(obs)[0]), expected.numpy(), rtol=1e-6)
+    # predict unscales to the action bounds and scale_action maps back: float32 round-off, absolute near 0
+    np.testing.assert_allclose(policy.scale_action(model.predict(obs)[0]), expected.numpy(), rtol=1e-6, atol=1e-6)
     # A real history changes the action: the empty one is not ignored by accident
     _, state = model.predict(obs)
     assert not np.allclose(model.predict(obs, state=state)[0], model.predict(obs)[0])

@@ -195,7 +195,8 @@ def test_sampler_builds_mvrl(monkeypatch: pytest.MonkeyPatch):
     assert hyperparams_opt.HYPERPARAMS_SAMPLER["mvrl"] is sample_mvrl_params
     assert hyperparams_opt.HYPERPARAMS_CONVERTER["mvrl"] is convert_mvrl_params
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    for _ in range(3):
+    future_heads = []
+    for _ in range(6):
         trial = study.ask()
         params = sample_mvrl_params(trial, 1, 1, {})
         # --trial-id converts the stored params back into the same keyword arguments
@@ -203,9 +204,18 @@ def test_sampler_builds_mvrl(monkeypatch: pytest.MonkeyPatch):
         model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
         assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]
-        assert model.policy.future_action == trial.params["future_action"]
-        assert model.policy.future_features == trial.params["future_features"]
+        future_heads.append(trial.params["future_head"])
+        if trial.params["future_head"]:
+            assert model.policy.views == ("history", "present", "future")
+            assert model.future_coef == trial.params["future_coef"]
+            assert model.policy.future_action == trial.params["future_action"]
+            assert model.policy.future_features == trial.params["future_features"]
+        else:
+            # The head's settings are not sampled for a policy without it
+            assert model.policy.views == ("history", "present")
+            assert not {"future_coef", "future_action", "future_features"} & set(trial.params)
         assert "cluster_sample_ratio" not in inspect.signature(MVRL).parameters or "cluster_sample_ratio" in trial.params
+    assert set(future_heads) == {False, True}
 
     def with_clustering(policy, env, cluster_sample_ratio: float = 0.5):
         raise NotImplementedError

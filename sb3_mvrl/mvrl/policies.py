@@ -131,6 +131,11 @@ class MultiViewExtractor(nn.Module):
             raise ValueError(f"history_gain must be non-negative (0 starts the history view closed), got {history_gain}.")
         if not {"history", "present"} & set(self.views):
             raise ValueError(f"views must contain 'history' or 'present' (the future head predicts from them), got {views}.")
+        if "future" not in self.views and (future_action or not future_features):
+            raise ValueError(
+                "future_action and future_features set up the future head, which the views do not include: "
+                f"add 'future' to views (got {views}) or leave them at their defaults."
+            )
         self.obs_dim = int(np.prod(observation_space.shape))
         action_dim = int(np.prod(action_space.shape))
         features_dim = 0

@@ -9,6 +9,7 @@ import optuna
 from rl_zoo3.hyperparams_opt import convert_offpolicy_params
 
 from sb3_mvrl.mvrl import MVRL
+from sb3_mvrl.mvrl.policies import VIEWS
 
 # Names of the RL Zoo's off-policy net sizes (small [64, 64], medium [256, 256], big [400, 300])
 NET_ARCH_NAMES = ["small", "medium", "big"]
@@ -34,6 +35,9 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     hyperparams = dict(sampled_params)
     names = ("history_hidden_size", "history_chunk_size", "future_action", "future_features")
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
+    if "future_head" in hyperparams:
+        future_head = hyperparams.pop("future_head")
+        history_kwargs["views"] = VIEWS if future_head else tuple(view for view in VIEWS if view != "future")
     # gamma, batch size and net_arch names as for the RL Zoo's own off-policy algorithms
     hyperparams = convert_offpolicy_params(hyperparams)
     hyperparams["policy_kwargs"].update(history_kwargs)
@@ -66,12 +70,15 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
         # Window steps per GRU step; every sampled history_length is at least 5
         "history_chunk_size": trial.suggest_categorical("history_chunk_size", [1, 3, 5]),
-        # Weight of the future head's auxiliary loss, whether the head (in the critic) sees the action, and
-        # whether its prediction is an input of the heads or an auxiliary loss only
-        "future_coef": trial.suggest_float("future_coef", 0.01, 10.0, log=True),
-        "future_action": trial.suggest_categorical("future_action", [False, True]),
-        "future_features": trial.suggest_categorical("future_features", [False, True]),
+        # Whether the policy has the future head at all
+        "future_head": trial.suggest_categorical("future_head", [False, True]),
     }
+    if sampled["future_head"]:
+        # Weight of its auxiliary loss, whether it sits in the critic and sees the action, and whether its
+        # prediction is an input of the heads or an auxiliary loss only
+        sampled["future_coef"] = trial.suggest_float("future_coef", 0.01, 10.0, log=True)
+        sampled["future_action"] = trial.suggest_categorical("future_action", [False, True])
+        sampled["future_features"] = trial.suggest_categorical("future_features", [False, True])
     if "cluster_sample_ratio" in inspect.signature(MVRL).parameters:
         sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.0, 1.0)
 
