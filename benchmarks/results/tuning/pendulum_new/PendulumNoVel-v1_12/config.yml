@@ -1,0 +1,22 @@
+!!python/object/apply:collections.OrderedDict
+- - - buffer_size
+    - 200000
+  - - cluster_freq
+    - 3000
+  - - gamma
+    - 0.98
+  - - history_learning_rate
+    - 0.0001
+  - - learning_rate
+    - 0.001
+  - - learning_starts
+    - 10000
+  - - n_timesteps
+    - 30000
+  - - policy
+    - MlpMultiViewPolicy
+  - - policy_kwargs
+    - history_gain: 0.1
+      views: !!python/tuple
+      - history
+      - present
