@@ -133,16 +133,6 @@ PUBLISHED: dict[str, Any] = {"learning_rate": 3e-4, "history_learning_rate": Non
 REGRET_FIX: dict[str, Any] = {"learning_rate": 1e-3, "history_learning_rate": 1e-4, "policy_kwargs": {"history_gain": 0.1}}
 
 
-# The candidate new default: REGRET_FIX without the future head (on HalfCheetah-v5 it cost about 20% of the return,
-# as a feature or as an auxiliary loss alike); clustering keeps its three views, which do not depend on the head
-NO_FUTURE: dict[str, Any] = {**REGRET_FIX, "policy_kwargs": {**REGRET_FIX["policy_kwargs"], "views": ("history", "present")}}
-# REGRET_FIX with the future head, as in the defaults up to now
-WITH_FUTURE: dict[str, Any] = {
-    **REGRET_FIX,
-    "policy_kwargs": {**REGRET_FIX["policy_kwargs"], "views": ("history", "present", "future")},
-}
-
-
 def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
     """
     :param base: :data:`PUBLISHED`, :data:`REGRET_FIX`, :data:`NO_FUTURE` or :data:`WITH_FUTURE`
@@ -151,6 +141,14 @@ def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
     """
     policy_kwargs = {**base["policy_kwargs"], **overrides.pop("policy_kwargs", {})}
     return {**base, **overrides, "policy_kwargs": policy_kwargs}
+
+
+HISTORY_PRESENT = ("history", "present")
+# REGRET_FIX without the future head: the candidate default that the partially observed task turned down
+# (docs/design.md); clustering keeps its three views, which do not depend on the head
+NO_FUTURE = settings(REGRET_FIX, policy_kwargs={"views": HISTORY_PRESENT})
+# REGRET_FIX with the future head named, so that the runs do not follow a later change of the default views
+WITH_FUTURE = settings(REGRET_FIX, policy_kwargs={"views": ("history", "present", "future")})
 
 
 def tuning_jobs() -> list[Job]:
@@ -171,9 +169,9 @@ def tuning_jobs() -> list[Job]:
         # The future head as an auxiliary loss only: its prediction is no input of the actor and the critic
         "cheetah_aux_future": settings(REGRET_FIX, cluster_freq=off, policy_kwargs={"future_features": False}),
         "cheetah_gain0_no_future": settings(
-            REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": ("history", "present")}
+            REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": HISTORY_PRESENT}
         ),
-        # The candidate new default, clustering 10 times as in the benchmark
+        # The candidate default, clustering 10 times as in the benchmark
         "cheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
     }
     pendulum = {
@@ -186,7 +184,7 @@ def tuning_jobs() -> list[Job]:
         "pendulum_gain0": settings(REGRET_FIX, cluster_freq=3_000, policy_kwargs={"history_gain": 0.0}),
         "pendulum_new": settings(NO_FUTURE, cluster_freq=3_000),
     }
-    # The partially observed task: the published default and the new one keep the results there
+    # The partially observed task, where a new default must keep the published one's results
     cheetah_novel = {
         "novelcheetah_v0": settings(PUBLISHED, cluster_freq=off),
         "novelcheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
@@ -194,7 +192,7 @@ def tuning_jobs() -> list[Job]:
         # Does the future head pay on the task whose observation lacks the velocities? With and without it, at the
         # published settings and at the regret fix's
         "novelcheetah_with_future": settings(WITH_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
-        "novelcheetah_v0_no_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"views": ("history", "present")}),
+        "novelcheetah_v0_no_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"views": HISTORY_PRESENT}),
     }
     # The long runs first, so that two workers finish together
     jobs = [
