@@ -13,12 +13,13 @@ on a local Ray instance or on the cluster at ``--address``; either way the resul
 machine's results folder.
 
     python benchmarks/run.py quick --jobs 2
-    python benchmarks/run.py tuning --only pendulum_ --dry-run
+    python benchmarks/run.py tuning --only 'pendulum_*' --dry-run
     python benchmarks/run.py mujoco --backend ray --address HEAD_NODE:6379
 """
 
 import argparse
 import ast
+import fnmatch
 import json
 import shutil
 import subprocess
@@ -173,6 +174,8 @@ def tuning_jobs() -> list[Job]:
         ),
         # The candidate default, clustering 10 times as in the benchmark
         "cheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
+        # The future head's loss kept out of the present MLP: it trains the history encoder only
+        "cheetah_future_no_present": settings(WITH_FUTURE, cluster_freq=off, policy_kwargs={"future_trains_present": False}),
     }
     pendulum = {
         "pendulum_v0": settings(PUBLISHED, cluster_freq=100_000),
@@ -193,6 +196,11 @@ def tuning_jobs() -> list[Job]:
         # published settings and at the regret fix's
         "novelcheetah_with_future": settings(WITH_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
         "novelcheetah_v0_no_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"views": HISTORY_PRESENT}),
+        # Clustering measured at the published settings: novelcheetah_v0 with clustering every 1e4 steps
+        "novelcheetah_v0_cluster": settings(PUBLISHED, cluster_freq=MUJOCO_CLUSTER_FREQ),
+        "novelcheetah_future_no_present": settings(
+            WITH_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ, policy_kwargs={"future_trains_present": False}
+        ),
     }
     # The long runs first, so that two workers finish together
     jobs = [
@@ -474,7 +482,9 @@ def main() -> None:
     parser.add_argument("suite", choices=SUITES)
     parser.add_argument("--jobs", type=int, default=2, help="jobs at a time (on this machine)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per job")
-    parser.add_argument("--only", nargs="+", default=[], help="run only jobs whose name starts with one of these")
+    parser.add_argument(
+        "--only", nargs="+", default=[], help="run only jobs whose name (or algorithm) matches one of these shell patterns"
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=[], help="run only these seeds")
     parser.add_argument("--dry-run", action="store_true", help="list the jobs and what is done")
     parser.add_argument("--backend", choices=["local", "ray"], default="local")
@@ -485,7 +495,7 @@ def main() -> None:
     jobs = [
         job
         for job in suite_jobs(args.suite)
-        if (not args.only or (job.name or job.algo).startswith(tuple(args.only)))
+        if (not args.only or any(fnmatch.fnmatchcase(job.name or job.algo, pattern) for pattern in args.only))
         and (not args.seeds or job.seed in args.seeds)
     ]
     todo = [job for job in jobs if not (args.results / job.folder / "run.json").exists()]

@@ -11,7 +11,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_mvrl import MVRL
-from sb3_mvrl.mvrl.policies import MultiViewPolicy, future_loss
+from sb3_mvrl.mvrl.policies import VIEWS, MultiViewPolicy, future_loss
 
 SMALL_POLICY = dict(net_arch=[16], history_hidden_size=16, present_dim=16, future_dim=8)
 
@@ -116,8 +116,8 @@ def test_cluster_replay_buffer_recovers_planted_clusters(counting_env_fn, kind):
     assert adjusted_rand_score(truth[planted], labels[planted]) >= 0.9
 
 
-def assert_future_loss_trains_the_head(model: MVRL) -> None:
-    """Train on transitions whose next observation depends on the action: the future head's error must halve."""
+def assert_future_loss_trains_the_head(model: MVRL, factor: float = 0.5) -> None:
+    """Train on transitions whose next observation depends on the action: the head's error must drop by ``factor``."""
     policy, extractor = model.policy, model.critic.features_extractor
     rng = np.random.default_rng(0)
     for _ in range(300):
@@ -133,7 +133,7 @@ def assert_future_loss_trains_the_head(model: MVRL) -> None:
 
     before = head_error()
     model.train(gradient_steps=300, batch_size=64)
-    assert head_error() < 0.5 * before
+    assert head_error() < factor * before
 
 
 def test_future_action_head(counting_env_fn, tmp_path):
@@ -275,3 +275,43 @@ def test_future_prediction_kept_out_of_the_features(counting_env_fn, future_acti
     assert not loaded.policy.future_features and not loaded.policy.critic.features_extractor.future_features
     for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
         assert th.equal(a, b), name
+
+
+@pytest.mark.parametrize("future_action", [False, True])
+@pytest.mark.parametrize("future_features", [False, True])
+def test_future_loss_kept_out_of_the_present_mlp(counting_env_fn, future_action, future_features, tmp_path):
+    settings = {**SMALL_POLICY, "future_action": future_action, "future_features": future_features}
+    kept_out = make_model(counting_env_fn, policy_kwargs={**settings, "future_trains_present": False})
+    reaching = make_model(counting_env_fn, policy_kwargs=settings)
+    reaching.policy.load_state_dict(kept_out.policy.state_dict())
+    observations, next_observations, actions, rewards = th.randn(8, 3), th.randn(8, 3), th.rand(8, 2) * 2 - 1, th.randn(8, 1)
+    window = (th.randn(8, 5, 3), th.rand(8, 5, 2) * 2 - 1, th.ones(8, 5))
+    predictions, present_grads, history_grads = [], [], []
+    for model in (kept_out, reaching):
+        extractor = model.critic.features_extractor
+        model.policy.zero_grad()
+        prediction = model.critic.future_prediction(extractor(observations, *window), actions)
+        future_loss(prediction, next_observations, rewards).backward()
+        predictions.append(prediction.detach())
+        present_grads.append(extractor.present_net[0].weight.grad)
+        history_grads.append(extractor.history_gru.weight_ih_l0.grad.abs().sum())
+    # The same prediction; only where its loss flows differs
+    th.testing.assert_close(predictions[0], predictions[1])
+    assert present_grads[0] is None or present_grads[0].abs().sum() == 0
+    assert present_grads[1].abs().sum() > 0
+    assert history_grads[0] > 0 and th.isclose(history_grads[0], history_grads[1])
+    # Still trained by the auxiliary loss; less fast, since the present features it reads are not fitted to it
+    assert_future_loss_trains_the_head(kept_out, factor=0.75)
+
+    kept_out.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=kept_out.get_env())
+    assert not loaded.policy.future_trains_present and not loaded.critic.features_extractor.future_trains_present
+
+
+def test_future_loss_kept_out_of_the_present_mlp_needs_both_views():
+    with pytest.raises(ValueError, match="add 'future' to views"):
+        MVRL("MlpMultiViewPolicy", "Pendulum-v1", policy_kwargs={"views": VIEWS[:2], "future_trains_present": False})
+    with pytest.raises(ValueError, match="no 'present': add it"):
+        MVRL(
+            "MlpMultiViewPolicy", "Pendulum-v1", policy_kwargs={"views": ("history", "future"), "future_trains_present": False}
+        )

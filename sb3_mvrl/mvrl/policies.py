@@ -87,7 +87,9 @@ class MultiViewExtractor(nn.Module):
     - future (unless ``future_action``, where the critic holds the future head): a head on (history, present)
       that predicts the next observation and the reward, trained by :func:`future_loss`; with
       ``future_features`` the prediction is the last ``obs_dim + 1`` features, otherwise the head only shapes
-      the encoder through its loss.
+      the encoder through its loss. With ``future_trains_present=False`` the head reads the present embedding
+      detached: its loss trains the history encoder and the head, and the present MLP learns from the
+      critic alone, as TD3's first layer does.
 
     :param observation_space: flat Box observation space
     :param action_space: Box action space
@@ -99,6 +101,7 @@ class MultiViewExtractor(nn.Module):
     :param future_dim: width of the future embedding
     :param future_action: the future head conditions on the action and lives in the critic, not here
     :param future_features: the future head's prediction is part of the features
+    :param future_trains_present: the future head's loss reaches the present MLP (False: the history encoder only)
     :param history_gain: initial gain of the history features' LayerNorm
     :param activation_fn: activation function
     """
@@ -115,6 +118,7 @@ class MultiViewExtractor(nn.Module):
         future_dim: int = 32,
         future_action: bool = False,
         future_features: bool = True,
+        future_trains_present: bool = True,
         history_gain: float = 0.1,
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
@@ -131,10 +135,15 @@ class MultiViewExtractor(nn.Module):
             raise ValueError(f"history_gain must be non-negative (0 starts the history view closed), got {history_gain}.")
         if not {"history", "present"} & set(self.views):
             raise ValueError(f"views must contain 'history' or 'present' (the future head predicts from them), got {views}.")
-        if "future" not in self.views and (future_action or not future_features):
+        if "future" not in self.views and (future_action or not future_features or not future_trains_present):
             raise ValueError(
-                "future_action and future_features set up the future head, which the views do not include: "
-                f"add 'future' to views (got {views}) or leave them at their defaults."
+                "future_action, future_features and future_trains_present set up the future head, which the views "
+                f"do not include: add 'future' to views (got {views}) or leave them at their defaults."
+            )
+        if not future_trains_present and "present" not in self.views:
+            raise ValueError(
+                f"future_trains_present=False keeps the future loss out of the present MLP, but views {views} have "
+                "no 'present': add it or leave future_trains_present at True."
             )
         self.obs_dim = int(np.prod(observation_space.shape))
         action_dim = int(np.prod(action_space.shape))
@@ -151,8 +160,10 @@ class MultiViewExtractor(nn.Module):
         if "present" in self.views:
             self.present_net = nn.Sequential(nn.Linear(self.obs_dim, present_dim), activation_fn())
             features_dim += present_dim
+        self.present_dim = present_dim
         self.future_head: nn.Module | None = None
         self.future_features = future_features
+        self.future_trains_present = future_trains_present
         if "future" in self.views and not future_action:
             self.future_head = make_future_head(features_dim, future_dim, self.obs_dim, activation_fn)
             if future_features:
@@ -216,6 +227,18 @@ class MultiViewExtractor(nn.Module):
             return []
         return [*self.history_gru.parameters(), *self.history_norm.parameters()]
 
+    def head_input(self, features: th.Tensor) -> th.Tensor:
+        """
+        The (history, present) features as a future head reads them: the present part detached when
+        ``future_trains_present`` is False, so that the head's loss does not reach the present MLP.
+
+        :param features: (batch, history and present width), the history embedding then the present one
+        :return: the same values
+        """
+        if self.future_trains_present:
+            return features
+        return th.cat([features[:, : -self.present_dim], features[:, -self.present_dim :].detach()], dim=1)
+
     def future_prediction(self, features: th.Tensor) -> th.Tensor | None:
         """
         The predicted (next observation, reward), if this encoder has the future head: the last features, or
@@ -226,7 +249,7 @@ class MultiViewExtractor(nn.Module):
         """
         if self.future_head is None:
             return None
-        return features[:, -(self.obs_dim + 1) :] if self.future_features else self.future_head(features)
+        return features[:, -(self.obs_dim + 1) :] if self.future_features else self.future_head(self.head_input(features))
 
     def forward(
         self,
@@ -248,7 +271,7 @@ class MultiViewExtractor(nn.Module):
         embeddings = self.encode_views(observations, history_observations, history_actions, history_mask)
         features = th.cat(list(embeddings.values()), dim=-1)
         if self.future_head is not None and self.future_features:
-            features = th.cat([features, self.future_head(features)], dim=-1)
+            features = th.cat([features, self.future_head(self.head_input(features))], dim=-1)
         return features
 
 
@@ -325,7 +348,7 @@ class MultiViewCritic(nn.Module):
         q_input = th.cat([features, actions], dim=1)
         if self.future_head is None:
             return q_input, self.features_extractor.future_prediction(features)
-        prediction = self.future_head(q_input)
+        prediction = self.future_head(th.cat([self.features_extractor.head_input(features), actions], dim=1))
         if self.features_extractor.future_features:
             q_input = th.cat([q_input, prediction], dim=1)
         return q_input, prediction
@@ -401,6 +424,8 @@ class MultiViewPolicy(BasePolicy):
         present features only. False: one action-free head in the encoder, read by actor and critic
     :param future_features: the future head's prediction is an input of the heads (actor and critic, or the
         Q-networks with ``future_action``); False: the head is an auxiliary loss only, that shapes the encoder
+    :param future_trains_present: the future head's loss trains the present MLP as well as the history encoder;
+        False: the present MLP learns from the critic loss alone
     :param history_gain: initial gain of the history features' LayerNorm (below 1: the history view starts
         near closed)
     :param share_features_extractor: whether the actor reads the critic's encoder (see above)
@@ -431,6 +456,7 @@ class MultiViewPolicy(BasePolicy):
         future_dim: int = 32,
         future_action: bool = False,
         future_features: bool = True,
+        future_trains_present: bool = True,
         history_gain: float = 0.1,
         share_features_extractor: bool = True,
         n_critics: int = 2,
@@ -469,6 +495,7 @@ class MultiViewPolicy(BasePolicy):
         self.future_dim = future_dim
         self.future_action = future_action
         self.future_features = future_features
+        self.future_trains_present = future_trains_present
         self.history_gain = history_gain
         self.share_features_extractor = share_features_extractor
         self.n_critics = n_critics
@@ -482,6 +509,7 @@ class MultiViewPolicy(BasePolicy):
             future_dim=future_dim,
             future_action=future_action,
             future_features=future_features,
+            future_trains_present=future_trains_present,
             history_gain=history_gain,
             activation_fn=activation_fn,
         )
@@ -554,6 +582,7 @@ class MultiViewPolicy(BasePolicy):
                 future_dim=self.future_dim,
                 future_action=self.future_action,
                 future_features=self.future_features,
+                future_trains_present=self.future_trains_present,
                 history_gain=self.history_gain,
                 share_features_extractor=self.share_features_extractor,
                 n_critics=self.n_critics,
