@@ -127,10 +127,10 @@ def mvrl_schedule(algo: str, steps: int) -> dict[str, Any]:
     return {"cluster_freq": steps // 10} if algo == "mvrl" and steps < 1_000_000 else {}
 
 
-# The defaults before tuning (commit a562d46): one learning rate for everything, history features at unit scale
+# The defaults of commit a562d46, and again today's: one learning rate for everything, history features at unit scale
 PUBLISHED: dict[str, Any] = {"learning_rate": 3e-4, "history_learning_rate": None, "policy_kwargs": {"history_gain": 1.0}}
-# The fix for the regret on fully observed tasks, now the default: the heads at TD3's rate, the history encoder
-# slower, its features starting near closed
+# The fix for the regret on fully observed tasks, the default from commit 34e5eed to 48d4c2a: the heads at TD3's
+# rate, the history encoder slower, its features starting near closed. It lost on the partially observed task
 REGRET_FIX: dict[str, Any] = {"learning_rate": 1e-3, "history_learning_rate": 1e-4, "policy_kwargs": {"history_gain": 0.1}}
 
 
@@ -174,8 +174,8 @@ def tuning_jobs() -> list[Job]:
         ),
         # The candidate default, clustering 10 times as in the benchmark
         "cheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
-        # The future head's loss kept out of the present MLP: it trains the history encoder only
-        "cheetah_future_no_present": settings(WITH_FUTURE, cluster_freq=off, policy_kwargs={"future_trains_present": False}),
+        # The future head's loss kept out of the present MLP (it trains the history encoder only), at the defaults
+        "cheetah_future_no_present": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"future_trains_present": False}),
     }
     pendulum = {
         "pendulum_v0": settings(PUBLISHED, cluster_freq=100_000),
@@ -199,7 +199,7 @@ def tuning_jobs() -> list[Job]:
         # Clustering measured at the published settings: novelcheetah_v0 with clustering every 1e4 steps
         "novelcheetah_v0_cluster": settings(PUBLISHED, cluster_freq=MUJOCO_CLUSTER_FREQ),
         "novelcheetah_future_no_present": settings(
-            WITH_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ, policy_kwargs={"future_trains_present": False}
+            PUBLISHED, cluster_freq=off, policy_kwargs={"future_trains_present": False}
         ),
     }
     # The long runs first, so that two workers finish together

@@ -261,14 +261,13 @@ def test_future_prediction_kept_out_of_the_features(counting_env_fn, future_acti
     assert prediction_before.shape == (4, 4)
     assert not th.allclose(policy.critic.future_prediction(features, actions), prediction_before)
 
-    # The head is still trained, and its loss reaches the encoder
-    assert_future_loss_trains_the_head(model)
-    sample = model.replay_buffer.get_samples(np.arange(8), np.zeros(8, dtype=int))
-    window = (sample.history_observations, sample.history_actions, sample.history_mask)
+    # The head's loss reaches the encoder (checked before training, which may silence some ReLUs), and trains the head
+    window = (th.randn(8, 5, 3), th.rand(8, 5, 2) * 2 - 1, th.ones(8, 5))
     policy.zero_grad()
-    prediction = policy.critic.future_prediction(extractor(sample.observations, *window), sample.actions)
-    future_loss(prediction, sample.next_observations, sample.rewards).backward()
+    prediction = policy.critic.future_prediction(extractor(th.randn(8, 3), *window), th.rand(8, 2) * 2 - 1)
+    future_loss(prediction, th.randn(8, 3), th.randn(8, 1)).backward()
     assert extractor.present_net[0].weight.grad.abs().sum() > 0
+    assert_future_loss_trains_the_head(model)
 
     model.save(tmp_path / "model")
     loaded = MVRL.load(tmp_path / "model", env=model.get_env())
@@ -281,8 +280,8 @@ def test_future_prediction_kept_out_of_the_features(counting_env_fn, future_acti
 @pytest.mark.parametrize("future_features", [False, True])
 def test_future_loss_kept_out_of_the_present_mlp(counting_env_fn, future_action, future_features, tmp_path):
     settings = {**SMALL_POLICY, "future_action": future_action, "future_features": future_features}
-    kept_out = make_model(counting_env_fn, policy_kwargs={**settings, "future_trains_present": False})
-    reaching = make_model(counting_env_fn, policy_kwargs=settings)
+    kept_out = make_model(counting_env_fn, policy_kwargs={**settings, "future_trains_present": False}, learning_rate=3e-3)
+    reaching = make_model(counting_env_fn, policy_kwargs=settings, learning_rate=3e-3)
     reaching.policy.load_state_dict(kept_out.policy.state_dict())
     observations, next_observations, actions, rewards = th.randn(8, 3), th.randn(8, 3), th.rand(8, 2) * 2 - 1, th.randn(8, 1)
     window = (th.randn(8, 5, 3), th.rand(8, 5, 2) * 2 - 1, th.ones(8, 5))

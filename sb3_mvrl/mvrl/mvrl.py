@@ -46,9 +46,10 @@ class MVRL(OffPolicyAlgorithm):
 
     Defaults follow the paper where they make sense: ``history_length=15``, ``tau=0.02``, target policy noise
     0.2 clipped at 0.5, policy delay 2, batch size 256, and Gaussian exploration noise of standard deviation
-    ``exploration_noise=0.1`` when no ``action_noise`` is given. The learning rates were chosen from tuning runs
-    (docs/design.md): the MLP heads learn at TD3's rate, 1e-3, and the history encoder at 1e-4, its features
-    starting at a tenth of their scale (the policy's ``history_gain=0.1``).
+    ``exploration_noise=0.1`` when no ``action_noise`` is given, and one learning rate of 3e-4 for the whole
+    policy. A faster rate for the heads with a slower history encoder (``history_learning_rate``, the policy's
+    ``history_gain``) narrows the gap to TD3 on fully observed tasks but costs more on partially observed ones
+    (docs/design.md), so it is an option, not the default.
 
     Every ``cluster_freq`` steps the stored transitions are clustered by multi-view k-means over their three
     views, as the paper defines them: the history encoding of the window, the present encoding of o_t with
@@ -112,8 +113,8 @@ class MVRL(OffPolicyAlgorithm):
         self,
         policy: str | type[MultiViewPolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 1e-3,
-        history_learning_rate: float | Schedule | None = 1e-4,
+        learning_rate: float | Schedule = 3e-4,
+        history_learning_rate: float | Schedule | None = None,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
         batch_size: int = 256,

@@ -119,7 +119,7 @@ class MultiViewExtractor(nn.Module):
         future_action: bool = False,
         future_features: bool = True,
         future_trains_present: bool = True,
-        history_gain: float = 0.1,
+        history_gain: float = 1.0,
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
         super().__init__()
@@ -457,7 +457,7 @@ class MultiViewPolicy(BasePolicy):
         future_action: bool = False,
         future_features: bool = True,
         future_trains_present: bool = True,
-        history_gain: float = 0.1,
+        history_gain: float = 1.0,
         share_features_extractor: bool = True,
         n_critics: int = 2,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
