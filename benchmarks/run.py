@@ -186,6 +186,7 @@ def tuning_jobs() -> list[Job]:
         "pendulum_gain": settings(REGRET_FIX, cluster_freq=3_000),
         "pendulum_gain0": settings(REGRET_FIX, cluster_freq=3_000, policy_kwargs={"history_gain": 0.0}),
         "pendulum_new": settings(NO_FUTURE, cluster_freq=3_000),
+        "pendulum_future_no_present": settings(PUBLISHED, cluster_freq=3_000, policy_kwargs={"future_trains_present": False}),
     }
     # The partially observed task, where a new default must keep the published one's results
     cheetah_novel = {
