@@ -11,6 +11,7 @@ Training time per step is measured on the same model for ``--train-steps`` steps
 
 import argparse
 import json
+import os
 import subprocess
 import time
 from pathlib import Path
@@ -77,6 +78,8 @@ def main() -> None:
                 for freq in args.cluster_freq
             },
             "commit": commit,
+            # Other work on the machine (two training runs read about 2 on 2 cores): timings quoted only near 1
+            "load_average_1min": round(os.getloadavg()[0], 2),
             "cluster_sizes": sizes.tolist(),
         }
         print(json.dumps(result), flush=True)
