@@ -11,7 +11,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_mvrl import MVRL
-from sb3_mvrl.mvrl.policies import VIEWS, MultiViewPolicy, future_loss
+from sb3_mvrl.mvrl.policies import MultiViewPolicy, future_loss
 
 SMALL_POLICY = dict(net_arch=[16], history_hidden_size=16, present_dim=16, future_dim=8)
 
@@ -305,12 +305,3 @@ def test_future_loss_kept_out_of_the_present_mlp(counting_env_fn, future_action,
     kept_out.save(tmp_path / "model")
     loaded = MVRL.load(tmp_path / "model", env=kept_out.get_env())
     assert not loaded.policy.future_trains_present and not loaded.critic.features_extractor.future_trains_present
-
-
-def test_future_loss_kept_out_of_the_present_mlp_needs_both_views():
-    with pytest.raises(ValueError, match="add 'future' to views"):
-        MVRL("MlpMultiViewPolicy", "Pendulum-v1", policy_kwargs={"views": VIEWS[:2], "future_trains_present": False})
-    with pytest.raises(ValueError, match="no 'present': add it"):
-        MVRL(
-            "MlpMultiViewPolicy", "Pendulum-v1", policy_kwargs={"views": ("history", "future"), "future_trains_present": False}
-        )

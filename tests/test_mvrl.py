@@ -200,6 +200,16 @@ class ImageObsEnv(gym.Env):
         (lambda: "Pendulum-v1", {"policy_kwargs": {"views": ("future",)}}, "must contain 'history' or 'present'"),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"views": VIEWS[:2], "future_action": True}}, "add 'future' to views"),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"views": VIEWS[:2], "future_features": False}}, "add 'future' to views"),
+        (
+            lambda: "Pendulum-v1",
+            {"policy_kwargs": {"views": VIEWS[:2], "future_trains_present": False}},
+            "add 'future' to views",
+        ),
+        (
+            lambda: "Pendulum-v1",
+            {"policy_kwargs": {"views": ("history", "future"), "future_trains_present": False}},
+            "no 'present': add it",
+        ),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"history_length": 3}}, "set it once"),
         (lambda: "Pendulum-v1", {"exploration_noise": -0.1}, "exploration_noise must be non-negative"),
         (lambda: "Pendulum-v1", {"target_policy_noise": -0.2}, "target_policy_noise must be non-negative"),

@@ -348,7 +348,10 @@ class MultiViewCritic(nn.Module):
         q_input = th.cat([features, actions], dim=1)
         if self.future_head is None:
             return q_input, self.features_extractor.future_prediction(features)
-        prediction = self.future_head(th.cat([self.features_extractor.head_input(features), actions], dim=1))
+        extractor = self.features_extractor
+        # q_input is the head's input unless the present part must be detached: no second concatenation by default
+        head_input = q_input if extractor.future_trains_present else th.cat([extractor.head_input(features), actions], dim=1)
+        prediction = self.future_head(head_input)
         if self.features_extractor.future_features:
             q_input = th.cat([q_input, prediction], dim=1)
         return q_input, prediction
