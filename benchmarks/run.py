@@ -203,12 +203,14 @@ def tuning_jobs() -> list[Job]:
             PUBLISHED, cluster_freq=off, policy_kwargs={"future_trains_present": False}
         ),
     }
+    # Clustering on and off at the defaults is the open question with the most seeds
+    extra_seeds = {"novelcheetah_v0": (102, 103), "novelcheetah_v0_cluster": (102, 103)}
     # The long runs first, so that two workers finish together
     jobs = [
         Job("td3" if overrides is None else "mvrl", env, seed, MUJOCO_STEPS, name, overrides or {}, "tuning")
         for env, variants in (("HalfCheetah-v5", cheetah), ("HalfCheetahNoVel-v5", cheetah_novel))
         for name, overrides in variants.items()
-        for seed in (100, 101)
+        for seed in (100, 101, *extra_seeds.get(name, ()))
     ]
     return jobs + [
         Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
