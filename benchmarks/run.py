@@ -172,7 +172,9 @@ def tuning_jobs() -> list[Job]:
         "cheetah_gain0_no_future": settings(
             REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": HISTORY_PRESENT}
         ),
-        # The candidate default, clustering 10 times as in the benchmark
+        # The default, clustering 10 times as in the benchmark
+        "cheetah_v0_cluster": settings(PUBLISHED, cluster_freq=MUJOCO_CLUSTER_FREQ),
+        # The regret fix without the future head, clustering 10 times as in the benchmark
         "cheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
         # The future head's loss kept out of the present MLP (it trains the history encoder only), at the defaults
         "cheetah_future_no_present": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"future_trains_present": False}),
