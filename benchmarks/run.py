@@ -176,6 +176,8 @@ def tuning_jobs() -> list[Job]:
         "cheetah_v0_cluster": settings(PUBLISHED, cluster_freq=MUJOCO_CLUSTER_FREQ),
         # The regret fix without the future head, clustering 10 times as in the benchmark
         "cheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
+        # The future head's targets standardised by their running statistics, at the defaults
+        "cheetah_norm": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"normalize_future": True}),
         # The future head's loss kept out of the present MLP (it trains the history encoder only), at the defaults
         "cheetah_future_no_present": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"future_trains_present": False}),
     }
@@ -201,6 +203,7 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_v0_no_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"views": HISTORY_PRESENT}),
         # Clustering measured at the published settings: novelcheetah_v0 with clustering every 1e4 steps
         "novelcheetah_v0_cluster": settings(PUBLISHED, cluster_freq=MUJOCO_CLUSTER_FREQ),
+        "novelcheetah_norm": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"normalize_future": True}),
         "novelcheetah_future_no_present": settings(
             PUBLISHED, cluster_freq=off, policy_kwargs={"future_trains_present": False}
         ),

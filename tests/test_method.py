@@ -129,7 +129,7 @@ def assert_future_loss_trains_the_head(model: MVRL, factor: float = 0.5) -> None
         with th.no_grad():
             window = (data.history_observations, data.history_actions, data.history_mask)
             prediction = policy.critic.future_prediction(extractor(data.observations, *window), data.actions)
-            return future_loss(prediction, data.next_observations, data.rewards).item()
+            return future_loss(prediction, policy.future_targets(data.next_observations, data.rewards, update=False)).item()
 
     before = head_error()
     model.train(gradient_steps=300, batch_size=64)
@@ -265,7 +265,7 @@ def test_future_prediction_kept_out_of_the_features(counting_env_fn, future_acti
     window = (th.randn(8, 5, 3), th.rand(8, 5, 2) * 2 - 1, th.ones(8, 5))
     policy.zero_grad()
     prediction = policy.critic.future_prediction(extractor(th.randn(8, 3), *window), th.rand(8, 2) * 2 - 1)
-    future_loss(prediction, th.randn(8, 3), th.randn(8, 1)).backward()
+    future_loss(prediction, th.randn(8, 4)).backward()
     assert extractor.present_net[0].weight.grad.abs().sum() > 0
     assert_future_loss_trains_the_head(model)
 
@@ -290,7 +290,7 @@ def test_future_loss_kept_out_of_the_present_mlp(counting_env_fn, future_action,
         extractor = model.critic.features_extractor
         model.policy.zero_grad()
         prediction = model.critic.future_prediction(extractor(observations, *window), actions)
-        future_loss(prediction, next_observations, rewards).backward()
+        future_loss(prediction, th.cat([next_observations, rewards], dim=1)).backward()
         predictions.append(prediction.detach())
         present_grads.append(extractor.present_net[0].weight.grad)
         history_grads.append(extractor.history_gru.weight_ih_l0.grad.abs().sum())

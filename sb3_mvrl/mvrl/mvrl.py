@@ -500,8 +500,10 @@ class MVRL(OffPolicyAlgorithm):
             critic_loss = sum(F.mse_loss(q, target_q_values) for q in q_values)
             assert isinstance(critic_loss, th.Tensor)
             loss = critic_loss
+            future_targets = None
             if prediction is not None:
-                critic_future_loss = future_loss(prediction, data.next_observations, data.rewards)
+                future_targets = self.policy.future_targets(data.next_observations, data.rewards)
+                critic_future_loss = future_loss(prediction, future_targets)
                 future_losses.append(critic_future_loss.item())
                 loss = loss + self.future_coef * critic_future_loss
             critic_losses.append(critic_loss.item())
@@ -521,9 +523,9 @@ class MVRL(OffPolicyAlgorithm):
                     assert self.actor.features_extractor is not None
                     actor_prediction = self.actor.features_extractor.future_prediction(actor_features)
                     if actor_prediction is not None:
-                        actor_loss = actor_loss + self.future_coef * future_loss(
-                            actor_prediction, data.next_observations, data.rewards
-                        )
+                        # The actor's head exists only where the critic's does, so the targets are there
+                        assert future_targets is not None
+                        actor_loss = actor_loss + self.future_coef * future_loss(actor_prediction, future_targets)
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()
                 self.actor.optimizer.step()

@@ -31,16 +31,66 @@ def make_future_head(input_dim: int, future_dim: int, obs_dim: int, activation_f
     return nn.Sequential(nn.Linear(input_dim, future_dim), activation_fn(), nn.Linear(future_dim, obs_dim + 1))
 
 
-def future_loss(prediction: th.Tensor, next_observations: th.Tensor, rewards: th.Tensor) -> th.Tensor:
+def future_loss(prediction: th.Tensor, targets: th.Tensor) -> th.Tensor:
     """
     Auxiliary loss of a future head: squared error of the predicted next observation and reward.
 
     :param prediction: (batch, obs_dim + 1), the next observation then the reward
-    :param next_observations: (batch, obs_dim)
-    :param rewards: (batch, 1)
-    :return: the scalar loss
+    :param targets: (batch, obs_dim + 1), from :meth:`MultiViewPolicy.future_targets`
+    :return: the scalar loss: the observation's mean squared error plus the reward's
     """
-    return F.mse_loss(prediction[:, :-1], next_observations.flatten(1)) + F.mse_loss(prediction[:, -1:], rewards)
+    return F.mse_loss(prediction[:, :-1], targets[:, :-1]) + F.mse_loss(prediction[:, -1:], targets[:, -1:])
+
+
+class FutureTargetNorm(nn.Module):
+    """
+    Running mean and variance of the future head's targets (next observation, reward), per dimension.
+
+    Without it the head's loss scales with the observation: on HalfCheetah-v5 the joint velocities have a
+    variance near 100, against 0.1 for the joint angles, so the loss on the shared encoder is hundreds of times
+    larger when the velocities are observed, and predicting them crowds out what the critic needs
+    (docs/design.md). Standardised targets give every task the same loss scale, and the prediction that the
+    heads read is at unit scale too. The statistics are buffers: they are saved and loaded with the policy.
+
+    :param dim: number of target dimensions (obs_dim + 1)
+    :param epsilon: added to the variance before its square root
+    """
+
+    mean: th.Tensor
+    var: th.Tensor
+    count: th.Tensor
+
+    def __init__(self, dim: int, epsilon: float = 1e-8):
+        super().__init__()
+        self.epsilon = epsilon
+        self.register_buffer("mean", th.zeros(dim))
+        self.register_buffer("var", th.ones(dim))
+        self.register_buffer("count", th.zeros((), dtype=th.float64))
+
+    @th.no_grad()
+    def update(self, targets: th.Tensor) -> None:
+        """
+        Merge a batch into the statistics (the parallel form of Welford's algorithm, as SB3's RunningMeanStd).
+
+        :param targets: (batch, dim)
+        """
+        batch_count = targets.shape[0]
+        batch_mean = targets.mean(dim=0)
+        batch_var = targets.var(dim=0, unbiased=False)
+        total = self.count + batch_count
+        weight = (batch_count / total).to(targets.dtype)
+        delta = batch_mean - self.mean
+        self.mean.add_(delta * weight)
+        # The merged second moment: both parts' moments plus the spread between their means
+        self.var.lerp_(batch_var, weight).add_(delta.square() * weight * (1 - weight))
+        self.count.copy_(total)
+
+    def forward(self, targets: th.Tensor) -> th.Tensor:
+        """
+        :param targets: (batch, dim)
+        :return: the standardised targets
+        """
+        return (targets - self.mean) / th.sqrt(self.var + self.epsilon)
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -431,6 +481,8 @@ class MultiViewPolicy(BasePolicy):
         False: the present MLP learns from the critic loss alone
     :param history_gain: initial gain of the history features' LayerNorm (below 1: the history view starts
         near closed)
+    :param normalize_future: the future head predicts its targets standardised by their running mean and
+        variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
     :param share_features_extractor: whether the actor reads the critic's encoder (see above)
     :param n_critics: number of Q-networks
     :param optimizer_class: the optimizer to use
@@ -461,6 +513,7 @@ class MultiViewPolicy(BasePolicy):
         future_features: bool = True,
         future_trains_present: bool = True,
         history_gain: float = 1.0,
+        normalize_future: bool = False,
         share_features_extractor: bool = True,
         n_critics: int = 2,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -500,6 +553,7 @@ class MultiViewPolicy(BasePolicy):
         self.future_features = future_features
         self.future_trains_present = future_trains_present
         self.history_gain = history_gain
+        self.normalize_future = normalize_future
         self.share_features_extractor = share_features_extractor
         self.n_critics = n_critics
         self.action_dim = int(np.prod(action_space.shape))
@@ -516,6 +570,13 @@ class MultiViewPolicy(BasePolicy):
             history_gain=history_gain,
             activation_fn=activation_fn,
         )
+        if normalize_future and "future" not in self.views:
+            raise ValueError(
+                f"normalize_future standardises the future head's targets, but views {views} have no 'future': "
+                "add it or leave normalize_future at False."
+            )
+        obs_dim = int(np.prod(observation_space.shape))
+        self.future_norm = FutureTargetNorm(obs_dim + 1) if normalize_future else None
         self._build(lr_schedule, actor_arch, critic_arch)
 
     def make_extractor(self) -> MultiViewExtractor:
@@ -587,6 +648,7 @@ class MultiViewPolicy(BasePolicy):
                 future_features=self.future_features,
                 future_trains_present=self.future_trains_present,
                 history_gain=self.history_gain,
+                normalize_future=self.normalize_future,
                 share_features_extractor=self.share_features_extractor,
                 n_critics=self.n_critics,
                 optimizer_class=self.optimizer_class,
@@ -595,6 +657,23 @@ class MultiViewPolicy(BasePolicy):
             )
         )
         return data
+
+    def future_targets(self, next_observations: th.Tensor, rewards: th.Tensor, update: bool = True) -> th.Tensor:
+        """
+        The future head's targets. With ``normalize_future`` they are standardised by the running statistics,
+        into which a training batch is first merged.
+
+        :param next_observations: (batch, obs_dim)
+        :param rewards: (batch, 1)
+        :param update: merge the batch into the statistics first (a training batch)
+        :return: (batch, obs_dim + 1), the next observation then the reward
+        """
+        targets = th.cat([next_observations.flatten(1), rewards], dim=1)
+        if self.future_norm is None:
+            return targets
+        if update:
+            self.future_norm.update(targets)
+        return self.future_norm(targets)
 
     def actor_features(self, *inputs: th.Tensor, target: bool = False) -> th.Tensor:
         """
