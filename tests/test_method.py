@@ -11,7 +11,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_mvrl import MVRL
-from sb3_mvrl.mvrl.policies import MultiViewPolicy, future_loss
+from sb3_mvrl.mvrl.policies import FutureTargetNorm, MultiViewPolicy, future_loss
 
 SMALL_POLICY = dict(net_arch=[16], history_hidden_size=16, present_dim=16, future_dim=8)
 
@@ -124,8 +124,12 @@ def assert_future_loss_trains_the_head(model: MVRL, factor: float = 0.5) -> None
         obs, action = rng.normal(size=3), rng.uniform(-1, 1, size=2)
         add(model, obs, np.r_[obs[:1] + action.sum(), obs[1:]], action, action[0], True)
 
+    data = model.replay_buffer.get_samples(np.arange(300), np.zeros(300, dtype=int))
+    if policy.future_norm is not None:
+        # Errors before and after training in the same units: the statistics of the stored transitions
+        policy.future_targets(data.next_observations, data.rewards)
+
     def head_error() -> float:
-        data = model.replay_buffer.get_samples(np.arange(300), np.zeros(300, dtype=int))
         with th.no_grad():
             window = (data.history_observations, data.history_actions, data.history_mask)
             prediction = policy.critic.future_prediction(extractor(data.observations, *window), data.actions)
@@ -305,3 +309,50 @@ def test_future_loss_kept_out_of_the_present_mlp(counting_env_fn, future_action,
     kept_out.save(tmp_path / "model")
     loaded = MVRL.load(tmp_path / "model", env=kept_out.get_env())
     assert not loaded.policy.future_trains_present and not loaded.critic.features_extractor.future_trains_present
+
+
+def test_future_target_norm_holds_the_statistics_of_every_batch():
+    rng = np.random.default_rng(0)
+    # Scales as far apart as a joint angle, a joint velocity and a reward
+    batches = [rng.normal(loc=[0.0, 5.0, -3.0], scale=[0.01, 1.0, 30.0], size=(n, 3)) for n in (1, 7, 64, 256)]
+    norm = FutureTargetNorm(3)
+    for batch in batches:
+        norm.update(th.as_tensor(batch, dtype=th.float32))
+    everything = np.concatenate(batches)
+    assert norm.count.item() == len(everything)
+    np.testing.assert_allclose(norm.mean.numpy(), everything.mean(axis=0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(norm.var.numpy(), everything.var(axis=0), rtol=1e-4)
+    standardised = norm(th.as_tensor(everything, dtype=th.float32)).numpy()
+    np.testing.assert_allclose(standardised.mean(axis=0), 0.0, atol=1e-3)
+    np.testing.assert_allclose(standardised.std(axis=0), 1.0, rtol=1e-3)
+
+
+@pytest.mark.parametrize("future_action", [False, True])
+def test_normalize_future_standardises_the_targets(counting_env_fn, future_action, tmp_path):
+    settings = {**SMALL_POLICY, "future_action": future_action}
+    model = make_model(counting_env_fn, policy_kwargs={**settings, "normalize_future": True}, learning_rate=3e-3)
+    plain = make_model(counting_env_fn, policy_kwargs=settings)
+    next_observations, rewards = th.randn(64, 3), th.randn(64, 1)
+    # Without it the targets are the raw next observation and reward
+    assert plain.policy.future_norm is None
+    th.testing.assert_close(plain.policy.future_targets(next_observations, rewards), th.cat([next_observations, rewards], 1))
+    # With it the targets do not depend on the units of the observation and the reward
+    other = make_model(counting_env_fn, policy_kwargs={**settings, "normalize_future": True})
+    th.testing.assert_close(
+        model.policy.future_targets(next_observations, rewards),
+        other.policy.future_targets(100 * next_observations + 5, 0.01 * rewards - 2),
+        rtol=1e-4,
+        atol=1e-4,
+    )
+
+    # train() merges each batch into the statistics, once per gradient step, and the head learns the standardised
+    # targets (without the action, the reward and a third of the next observation are unpredictable here)
+    model.policy.future_norm.count.zero_()
+    assert_future_loss_trains_the_head(model, factor=0.5 if future_action else 0.7)
+    assert model.policy.future_norm.count.item() == 300 + 300 * 64
+
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=model.get_env())
+    assert loaded.policy.normalize_future and loaded.policy.future_norm is not None
+    for name in ("mean", "var", "count"):
+        assert th.equal(getattr(loaded.policy.future_norm, name), getattr(model.policy.future_norm, name)), name

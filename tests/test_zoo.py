@@ -211,10 +211,13 @@ def test_sampler_builds_mvrl(monkeypatch: pytest.MonkeyPatch):
             assert model.policy.future_action == trial.params["future_action"]
             assert model.policy.future_features == trial.params["future_features"]
             assert model.policy.future_trains_present == trial.params["future_trains_present"]
+            assert model.policy.normalize_future == trial.params["normalize_future"]
+            assert (model.policy.future_norm is not None) == trial.params["normalize_future"]
         else:
             # The head's settings are not sampled for a policy without it
             assert model.policy.views == ("history", "present")
-            assert not {"future_coef", "future_action", "future_features", "future_trains_present"} & set(trial.params)
+            head_settings = {"future_coef", "future_action", "future_features", "future_trains_present", "normalize_future"}
+            assert not head_settings & set(trial.params)
         assert "cluster_sample_ratio" not in inspect.signature(MVRL).parameters or "cluster_sample_ratio" in trial.params
     assert set(future_heads) == {False, True}
 

@@ -33,7 +33,14 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     :return: keyword arguments for ``MVRL``
     """
     hyperparams = dict(sampled_params)
-    names = ("history_hidden_size", "history_chunk_size", "future_action", "future_features", "future_trains_present")
+    names = (
+        "history_hidden_size",
+        "history_chunk_size",
+        "future_action",
+        "future_features",
+        "future_trains_present",
+        "normalize_future",
+    )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
     if "future_head" in hyperparams:
         future_head = hyperparams.pop("future_head")
@@ -75,11 +82,13 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     }
     if sampled["future_head"]:
         # Weight of its auxiliary loss, whether it sits in the critic and sees the action, whether its
-        # prediction is an input of the heads or an auxiliary loss only, and whether its loss trains the present MLP
+        # prediction is an input of the heads or an auxiliary loss only, whether its loss trains the present MLP,
+        # and whether its targets are standardised
         sampled["future_coef"] = trial.suggest_float("future_coef", 0.01, 10.0, log=True)
         sampled["future_action"] = trial.suggest_categorical("future_action", [False, True])
         sampled["future_features"] = trial.suggest_categorical("future_features", [False, True])
         sampled["future_trains_present"] = trial.suggest_categorical("future_trains_present", [False, True])
+        sampled["normalize_future"] = trial.suggest_categorical("normalize_future", [False, True])
     if "cluster_sample_ratio" in inspect.signature(MVRL).parameters:
         sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.0, 1.0)
 
