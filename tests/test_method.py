@@ -127,13 +127,13 @@ def assert_future_loss_trains_the_head(model: MVRL, factor: float = 0.5) -> None
     data = model.replay_buffer.get_samples(np.arange(300), np.zeros(300, dtype=int))
     if policy.future_norm is not None:
         # Errors before and after training in the same units: the statistics of the stored transitions
-        policy.future_targets(data.next_observations, data.rewards)
+        policy.future_targets(data.next_observations, data.rewards, update=True)
 
     def head_error() -> float:
         with th.no_grad():
             window = (data.history_observations, data.history_actions, data.history_mask)
             prediction = policy.critic.future_prediction(extractor(data.observations, *window), data.actions)
-            return future_loss(prediction, policy.future_targets(data.next_observations, data.rewards, update=False)).item()
+            return future_loss(prediction, policy.future_targets(data.next_observations, data.rewards)).item()
 
     before = head_error()
     model.train(gradient_steps=300, batch_size=64)
@@ -325,6 +325,35 @@ def test_future_target_norm_holds_the_statistics_of_every_batch():
     standardised = norm(th.as_tensor(everything, dtype=th.float32)).numpy()
     np.testing.assert_allclose(standardised.mean(axis=0), 0.0, atol=1e-3)
     np.testing.assert_allclose(standardised.std(axis=0), 1.0, rtol=1e-3)
+    # Any float dtype in, the same dtype out
+    assert norm(th.as_tensor(everything)).dtype == th.float64
+
+    # A dimension constant until now (a sparse reward) gives a bounded target when it first changes
+    sparse = FutureTargetNorm(1)
+    sparse.update(th.zeros(256, 1))
+    assert sparse(th.ones(1, 1)).item() == sparse.clip == 10.0
+
+
+def test_train_fits_the_heads_to_standardised_targets(counting_env_fn, monkeypatch):
+    settings = {**SMALL_POLICY, "normalize_future": True, "share_features_extractor": False}
+    model = make_model(counting_env_fn, policy_kwargs=settings)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        obs, action = rng.normal(size=3), rng.uniform(-1, 1, size=2)
+        # Targets far from unit scale, as the joint velocities of a MuJoCo body are
+        add(model, obs, 50 * obs + 10, action, 20 * action[0] + 5, True)
+    seen = []
+
+    def recording_loss(prediction: th.Tensor, targets: th.Tensor) -> th.Tensor:
+        seen.append(targets.detach().clone())
+        return future_loss(prediction, targets)
+
+    monkeypatch.setattr("sb3_mvrl.mvrl.mvrl.future_loss", recording_loss)
+    model.train(gradient_steps=20, batch_size=64)
+    # The critic's head at every step and the actor's own head at every actor update (policy_delay=2)
+    assert len(seen) == 20 + 10
+    late = th.cat(seen[-10:])
+    assert late.mean(dim=0).abs().max() < 0.5 and (late.std(dim=0) - 1).abs().max() < 0.3
 
 
 @pytest.mark.parametrize("future_action", [False, True])
@@ -339,8 +368,8 @@ def test_normalize_future_standardises_the_targets(counting_env_fn, future_actio
     # With it the targets do not depend on the units of the observation and the reward
     other = make_model(counting_env_fn, policy_kwargs={**settings, "normalize_future": True})
     th.testing.assert_close(
-        model.policy.future_targets(next_observations, rewards),
-        other.policy.future_targets(100 * next_observations + 5, 0.01 * rewards - 2),
+        model.policy.future_targets(next_observations, rewards, update=True),
+        other.policy.future_targets(100 * next_observations + 5, 0.01 * rewards - 2, update=True),
         rtol=1e-4,
         atol=1e-4,
     )

@@ -502,7 +502,7 @@ class MVRL(OffPolicyAlgorithm):
             loss = critic_loss
             future_targets = None
             if prediction is not None:
-                future_targets = self.policy.future_targets(data.next_observations, data.rewards)
+                future_targets = self.policy.future_targets(data.next_observations, data.rewards, update=True)
                 critic_future_loss = future_loss(prediction, future_targets)
                 future_losses.append(critic_future_loss.item())
                 loss = loss + self.future_coef * critic_future_loss

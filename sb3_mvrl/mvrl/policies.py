@@ -50,22 +50,27 @@ class FutureTargetNorm(nn.Module):
     variance near 100, against 0.1 for the joint angles, so the loss on the shared encoder is hundreds of times
     larger when the velocities are observed, and predicting them crowds out what the critic needs
     (docs/design.md). Standardised targets give every task the same loss scale, and the prediction that the
-    heads read is at unit scale too. The statistics are buffers: they are saved and loaded with the policy.
+    heads read is at unit scale too. The statistics weigh every training batch alike and never decay, as
+    VecNormalize's do; they are buffers, saved and loaded with the policy.
 
     :param dim: number of target dimensions (obs_dim + 1)
     :param epsilon: added to the variance before its square root
+    :param clip: bound of the standardised targets, so that a dimension that was constant until now cannot
+        give a huge loss (VecNormalize's ``clip_obs``)
     """
 
     mean: th.Tensor
     var: th.Tensor
     count: th.Tensor
 
-    def __init__(self, dim: int, epsilon: float = 1e-8):
+    def __init__(self, dim: int, epsilon: float = 1e-8, clip: float = 10.0):
         super().__init__()
         self.epsilon = epsilon
+        self.clip = clip
         self.register_buffer("mean", th.zeros(dim))
         self.register_buffer("var", th.ones(dim))
-        self.register_buffer("count", th.zeros((), dtype=th.float64))
+        # An integer count is exact however long the training, and works on every device
+        self.register_buffer("count", th.zeros((), dtype=th.long))
 
     @th.no_grad()
     def update(self, targets: th.Tensor) -> None:
@@ -74,11 +79,12 @@ class FutureTargetNorm(nn.Module):
 
         :param targets: (batch, dim)
         """
+        targets = targets.to(self.mean.dtype)
         batch_count = targets.shape[0]
         batch_mean = targets.mean(dim=0)
         batch_var = targets.var(dim=0, unbiased=False)
         total = self.count + batch_count
-        weight = (batch_count / total).to(targets.dtype)
+        weight = (batch_count / total).to(self.mean.dtype)
         delta = batch_mean - self.mean
         self.mean.add_(delta * weight)
         # The merged second moment: both parts' moments plus the spread between their means
@@ -88,9 +94,10 @@ class FutureTargetNorm(nn.Module):
     def forward(self, targets: th.Tensor) -> th.Tensor:
         """
         :param targets: (batch, dim)
-        :return: the standardised targets
+        :return: the standardised targets, clipped to [-clip, clip]
         """
-        return (targets - self.mean) / th.sqrt(self.var + self.epsilon)
+        standardised = (targets.to(self.mean.dtype) - self.mean) / th.sqrt(self.var + self.epsilon)
+        return standardised.clamp(-self.clip, self.clip).to(targets.dtype)
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -658,14 +665,14 @@ class MultiViewPolicy(BasePolicy):
         )
         return data
 
-    def future_targets(self, next_observations: th.Tensor, rewards: th.Tensor, update: bool = True) -> th.Tensor:
+    def future_targets(self, next_observations: th.Tensor, rewards: th.Tensor, update: bool = False) -> th.Tensor:
         """
         The future head's targets. With ``normalize_future`` they are standardised by the running statistics,
-        into which a training batch is first merged.
+        into which ``train()`` first merges each training batch (``update=True``).
 
         :param next_observations: (batch, obs_dim)
         :param rewards: (batch, 1)
-        :param update: merge the batch into the statistics first (a training batch)
+        :param update: merge the batch into the statistics first
         :return: (batch, obs_dim + 1), the next observation then the reward
         """
         targets = th.cat([next_observations.flatten(1), rewards], dim=1)
