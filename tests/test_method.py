@@ -133,7 +133,7 @@ def assert_future_loss_trains_the_head(model: MVRL, factor: float = 0.5) -> None
         with th.no_grad():
             window = (data.history_observations, data.history_actions, data.history_mask)
             prediction = policy.critic.future_prediction(extractor(data.observations, *window), data.actions)
-            return future_loss(prediction, policy.future_targets(data.next_observations, data.rewards)).item()
+            return future_loss(prediction, *policy.future_targets(data.next_observations, data.rewards)).item()
 
     before = head_error()
     model.train(gradient_steps=300, batch_size=64)
@@ -269,7 +269,7 @@ def test_future_prediction_kept_out_of_the_features(counting_env_fn, future_acti
     window = (th.randn(8, 5, 3), th.rand(8, 5, 2) * 2 - 1, th.ones(8, 5))
     policy.zero_grad()
     prediction = policy.critic.future_prediction(extractor(th.randn(8, 3), *window), th.rand(8, 2) * 2 - 1)
-    future_loss(prediction, th.randn(8, 4)).backward()
+    future_loss(prediction, th.randn(8, 3), th.randn(8, 1)).backward()
     assert extractor.present_net[0].weight.grad.abs().sum() > 0
     assert_future_loss_trains_the_head(model)
 
@@ -294,7 +294,7 @@ def test_future_loss_kept_out_of_the_present_mlp(counting_env_fn, future_action,
         extractor = model.critic.features_extractor
         model.policy.zero_grad()
         prediction = model.critic.future_prediction(extractor(observations, *window), actions)
-        future_loss(prediction, th.cat([next_observations, rewards], dim=1)).backward()
+        future_loss(prediction, next_observations, rewards).backward()
         predictions.append(prediction.detach())
         present_grads.append(extractor.present_net[0].weight.grad)
         history_grads.append(extractor.history_gru.weight_ih_l0.grad.abs().sum())
@@ -344,9 +344,9 @@ def test_train_fits_the_heads_to_standardised_targets(counting_env_fn, monkeypat
         add(model, obs, 50 * obs + 10, action, 20 * action[0] + 5, True)
     seen = []
 
-    def recording_loss(prediction: th.Tensor, targets: th.Tensor) -> th.Tensor:
-        seen.append(targets.detach().clone())
-        return future_loss(prediction, targets)
+    def recording_loss(prediction: th.Tensor, next_observations: th.Tensor, rewards: th.Tensor) -> th.Tensor:
+        seen.append(th.cat([next_observations, rewards], dim=1).detach())
+        return future_loss(prediction, next_observations, rewards)
 
     monkeypatch.setattr("sb3_mvrl.mvrl.mvrl.future_loss", recording_loss)
     model.train(gradient_steps=20, batch_size=64)
@@ -364,7 +364,7 @@ def test_normalize_future_standardises_the_targets(counting_env_fn, future_actio
     next_observations, rewards = th.randn(64, 3), th.randn(64, 1)
     # Without it the targets are the raw next observation and reward
     assert plain.policy.future_norm is None
-    th.testing.assert_close(plain.policy.future_targets(next_observations, rewards), th.cat([next_observations, rewards], 1))
+    th.testing.assert_close(plain.policy.future_targets(next_observations, rewards), (next_observations, rewards))
     # With it the targets do not depend on the units of the observation and the reward
     other = make_model(counting_env_fn, policy_kwargs={**settings, "normalize_future": True})
     th.testing.assert_close(

@@ -503,7 +503,7 @@ class MVRL(OffPolicyAlgorithm):
             future_targets = None
             if prediction is not None:
                 future_targets = self.policy.future_targets(data.next_observations, data.rewards, update=True)
-                critic_future_loss = future_loss(prediction, future_targets)
+                critic_future_loss = future_loss(prediction, *future_targets)
                 future_losses.append(critic_future_loss.item())
                 loss = loss + self.future_coef * critic_future_loss
             critic_losses.append(critic_loss.item())
@@ -525,7 +525,7 @@ class MVRL(OffPolicyAlgorithm):
                     if actor_prediction is not None:
                         # The actor's head exists only where the critic's does, so the targets are there
                         assert future_targets is not None
-                        actor_loss = actor_loss + self.future_coef * future_loss(actor_prediction, future_targets)
+                        actor_loss = actor_loss + self.future_coef * future_loss(actor_prediction, *future_targets)
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()
                 self.actor.optimizer.step()

@@ -31,15 +31,16 @@ def make_future_head(input_dim: int, future_dim: int, obs_dim: int, activation_f
     return nn.Sequential(nn.Linear(input_dim, future_dim), activation_fn(), nn.Linear(future_dim, obs_dim + 1))
 
 
-def future_loss(prediction: th.Tensor, targets: th.Tensor) -> th.Tensor:
+def future_loss(prediction: th.Tensor, next_observations: th.Tensor, rewards: th.Tensor) -> th.Tensor:
     """
     Auxiliary loss of a future head: squared error of the predicted next observation and reward.
 
     :param prediction: (batch, obs_dim + 1), the next observation then the reward
-    :param targets: (batch, obs_dim + 1), from :meth:`MultiViewPolicy.future_targets`
+    :param next_observations: (batch, obs_dim), from :meth:`MultiViewPolicy.future_targets`
+    :param rewards: (batch, 1), from :meth:`MultiViewPolicy.future_targets`
     :return: the scalar loss: the observation's mean squared error plus the reward's
     """
-    return F.mse_loss(prediction[:, :-1], targets[:, :-1]) + F.mse_loss(prediction[:, -1:], targets[:, -1:])
+    return F.mse_loss(prediction[:, :-1], next_observations.flatten(1)) + F.mse_loss(prediction[:, -1:], rewards)
 
 
 class FutureTargetNorm(nn.Module):
@@ -75,7 +76,8 @@ class FutureTargetNorm(nn.Module):
     @th.no_grad()
     def update(self, targets: th.Tensor) -> None:
         """
-        Merge a batch into the statistics (the parallel form of Welford's algorithm, as SB3's RunningMeanStd).
+        Merge a batch into the statistics (the parallel form of Welford's algorithm, as SB3's RunningMeanStd,
+        which works on numpy arrays: here the statistics stay on the policy's device, with no host copy per step).
 
         :param targets: (batch, dim)
         """
@@ -665,22 +667,26 @@ class MultiViewPolicy(BasePolicy):
         )
         return data
 
-    def future_targets(self, next_observations: th.Tensor, rewards: th.Tensor, update: bool = False) -> th.Tensor:
+    def future_targets(
+        self, next_observations: th.Tensor, rewards: th.Tensor, update: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
         """
         The future head's targets. With ``normalize_future`` they are standardised by the running statistics,
-        into which ``train()`` first merges each training batch (``update=True``).
+        into which ``train()`` first merges each training batch (``update=True``); without it they are returned
+        as they are, at no cost to the training step.
 
         :param next_observations: (batch, obs_dim)
         :param rewards: (batch, 1)
         :param update: merge the batch into the statistics first
-        :return: (batch, obs_dim + 1), the next observation then the reward
+        :return: the next observation's targets (batch, obs_dim) and the reward's (batch, 1)
         """
-        targets = th.cat([next_observations.flatten(1), rewards], dim=1)
         if self.future_norm is None:
-            return targets
+            return next_observations, rewards
+        targets = th.cat([next_observations.flatten(1), rewards], dim=1)
         if update:
             self.future_norm.update(targets)
-        return self.future_norm(targets)
+        standardised = self.future_norm(targets)
+        return standardised[:, :-1], standardised[:, -1:]
 
     def actor_features(self, *inputs: th.Tensor, target: bool = False) -> th.Tensor:
         """
