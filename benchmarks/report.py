@@ -1,9 +1,9 @@
 """
 Rebuild the benchmark report from the results files of ``benchmarks/run.py`` alone.
 
-- ``python benchmarks/report.py benchmarks``: writes ``docs/benchmarks.md`` and a learning-curve PNG per task
-  beside it, from the ``quick``, ``mujoco`` and ``ablation`` results (``results/<algo>/<env>_<seed>/`` and
-  ``results/ablation/...``).
+- ``python benchmarks/report.py benchmarks``: the suites' results in ``docs/benchmarks.md``, between its
+  ``report:begin`` and ``report:end`` markers, and a learning-curve PNG per task beside it, from the ``quick``,
+  ``mujoco`` and ``ablation`` results (``results/<algo>/<env>_<seed>/`` and ``results/ablation/...``).
 - ``python benchmarks/report.py tuning``: the tuning table (``results/tuning/...``), written into
   ``docs/design.md`` between its ``tuning:begin`` and ``tuning:end`` markers.
 """
@@ -20,7 +20,9 @@ RESULTS = Path(__file__).resolve().parent / "results"
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 BASELINES = ("td3", "sac", "td3_history", "ppo_lstm")
 # The order of the algorithms in tables and plots
-ORDER = ("mvrl", *BASELINES, "oracle")
+ORDER = ("mvrl", "mvrl_clustering", *BASELINES, "oracle")
+# The suites' own MVRL runs that the ablation tables show beside its variants
+ABLATION_REFERENCES = ("mvrl", "mvrl_clustering")
 
 
 @dataclass
@@ -198,25 +200,23 @@ def original(env: str) -> str:
 
 def benchmarks_page(results: Path, docs: Path) -> str:
     """
-    The benchmark page, with its plots written beside it.
+    The benchmark page's results section, with its plots written beside the page.
 
     :param results: the results root
     :param docs: the folder of the page and its PNGs
-    :return: the page's Markdown
+    :return: Markdown
     """
     # results/<algo>/<env>_<seed>/: the suites' own runs; results/<suite>/<variant>/...: ablations, tuning, ...
     main_runs = load_runs(results)
     ablation_runs = load_runs(results / "ablation") if (results / "ablation").is_dir() else []
     lines = [
-        "# Benchmarks on the partially observed tasks",
-        "",
-        "<!-- Written by benchmarks/report.py from benchmarks/results/ alone: edit the script, not this page. -->",
+        "<!-- Written by benchmarks/report.py from benchmarks/results/ alone: edit the script, not this section. -->",
         "",
         "Every run is `python train.py --algo ALGO --env ENV --seed SEED` with `hyperparams/ALGO.yml`, launched by",
         "`python benchmarks/run.py SUITE`, and evaluated by the RL Zoo: deterministic, every 5k steps, 10 episodes on a",
         "separate env. `oracle` is TD3 on the fully observed original of the task; a share is a final mean divided",
         "by the oracle's. Each folder under `benchmarks/results/` holds a run's `evaluations.npz`, `config.yml` and",
-        "`run.json` (commit, machine, threads, wall time); `python benchmarks/report.py benchmarks` rebuilds this page.",
+        "`run.json` (commit, machine, threads, wall time); `python benchmarks/report.py benchmarks` rebuilds this section.",
         "",
     ]
     if not main_runs:
@@ -231,25 +231,21 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         image = f"benchmarks_{env}.png"
         plot_task(env, table_runs, docs / image)
         oracle_final = summary(oracle)["final"] if oracle else None
-        lines += [f"## {env}, {steps:,} steps", "", *task_table(table_runs, oracle_final), "", *iqm_rows(table_runs)]
+        lines += [f"### {env}, {steps:,} steps", "", *task_table(table_runs, oracle_final), "", *iqm_rows(table_runs)]
         lines += ["", f"![{env}]({image})", ""]
     no_regret = {
         key: named for key, named in groups.items() if key[0] == original(key[0]) and {"mvrl", "oracle"} <= set(named)
     }
     if no_regret:
-        lines += ["## No regret: MVRL on the fully observed originals", "", "TD3 (`oracle`) and MVRL on the same budget.", ""]
+        lines += ["### No regret: MVRL on the fully observed originals", "", "TD3 (`oracle`) and MVRL on the same budget.", ""]
         for (env, steps), named in sorted(no_regret.items()):
-            lines += [f"### {env}, {steps:,} steps", "", *task_table(named, summary(named["oracle"])["final"]), ""]
+            lines += [f"#### {env}, {steps:,} steps", "", *task_table(named, summary(named["oracle"])["final"]), ""]
     if ablation_runs:
-        lines += ["## Ablations", "", "MVRL with each view off in turn and with clustering off, beside the default.", ""]
+        lines += ["### Ablations", "", "MVRL with each view off in turn and with clustering on, beside the default.", ""]
         for (env, steps), named in sorted(by_task(ablation_runs).items()):
-            default = groups.get((env, steps), {}).get("mvrl", [])
-            lines += [
-                f"### {env}, {steps:,} steps",
-                "",
-                *task_table({**({"mvrl": default} if default else {}), **named}, None),
-                "",
-            ]
+            suite_runs = groups.get((env, steps), {})
+            references = {name: suite_runs[name] for name in ABLATION_REFERENCES if name in suite_runs}
+            lines += [f"#### {env}, {steps:,} steps", "", *task_table({**references, **named}, None), ""]
     return "\n".join(lines)
 
 
@@ -305,7 +301,7 @@ def main() -> None:
     if args.report == "tuning":
         replace_between(args.docs / "design.md", "tuning", tuning_table(args.results))
     else:
-        (args.docs / "benchmarks.md").write_text(benchmarks_page(args.results, args.docs))
+        replace_between(args.docs / "benchmarks.md", "report", benchmarks_page(args.results, args.docs))
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ class Job:
     :param seed: the training seed (the RL Zoo seeds the evaluation env with it too)
     :param steps: training steps
     :param name: the results folder's name for the algorithm (``oracle`` for TD3 on the fully observed env,
-        a variant's name in a tuning suite)
+        ``mvrl_clustering`` for MVRL with clustering on, a variant's name in a tuning suite)
     :param hyperparams: overrides of the hyperparameter file's entry; ``policy_kwargs`` entries are merged
         into the file's ``policy_kwargs``
     :param suite: results go to ``results/<suite>/<name>/`` when set, ``results/<name>/`` otherwise
@@ -89,6 +89,36 @@ def oracle_env(env_id: str) -> str:
     return env_id
 
 
+def clustering_on(steps: int) -> dict[str, Any]:
+    """
+    MVRL's overrides for clustering on (off by default since the tuning runs of docs/design.md): the paper's
+    share of cluster-balanced samples, and the schedule rule, 10 clusterings in the budget.
+
+    :param steps: training steps
+    :return: the overrides
+    """
+    return {"cluster_freq": steps // 10, "cluster_sample_ratio": 0.15}
+
+
+def suite_job(algo: str, env: str, seed: int, steps: int, suite: str | None = None) -> Job:
+    """
+    One job of a suite, by the name its results folder has.
+
+    :param algo: an RL Zoo algorithm, ``oracle`` (TD3 on the fully observed original) or ``mvrl_clustering``
+        (MVRL with clustering on, :func:`clustering_on`)
+    :param env: the env id
+    :param seed: the seed
+    :param steps: training steps
+    :param suite: the results subfolder
+    :return: the job
+    """
+    if algo == "oracle":
+        return Job("td3", oracle_env(env), seed, steps, name="oracle", suite=suite)
+    if algo == "mvrl_clustering":
+        return Job("mvrl", env, seed, steps, name=algo, hyperparams=clustering_on(steps), suite=suite)
+    return Job(algo, env, seed, steps, suite=suite)
+
+
 def mujoco_jobs(
     envs: list[str], seeds: list[int], algos: list[str], steps: int = MUJOCO_STEPS, suite: str | None = None
 ) -> list[Job]:
@@ -98,7 +128,7 @@ def mujoco_jobs(
 
     :param envs: env ids
     :param seeds: seeds
-    :param algos: algorithm names (``oracle`` included)
+    :param algos: names as :func:`suite_job` takes them
     :param steps: training steps
     :param suite: the results subfolder, for a budget other than the 1e5 steps of the ``mujoco`` suite
     :return: the jobs, seeds outermost so that a stopped suite has every algorithm on the same seeds
@@ -107,31 +137,29 @@ def mujoco_jobs(
     for seed in seeds:
         for env in envs:
             for algo in algos:
-                if algo == "oracle":
-                    job = Job("td3", oracle_env(env), seed, steps, name="oracle", suite=suite)
-                else:
-                    job = Job(algo, env, seed, steps, hyperparams=mvrl_schedule(algo, steps), suite=suite)
+                job = suite_job(algo, env, seed, steps, suite)
                 if job not in jobs:
                     jobs.append(job)
     return jobs
 
 
-def mvrl_schedule(algo: str, steps: int) -> dict[str, Any]:
-    """
-    MVRL's clustering schedule for a budget shorter than the hyperparameter file's: 10 clusterings.
-
-    :param algo: the algorithm
-    :param steps: training steps
-    :return: the overrides (none for other algorithms and for full budgets)
-    """
-    return {"cluster_freq": steps // 10} if algo == "mvrl" and steps < 1_000_000 else {}
-
-
-# The defaults of commit a562d46, and again today's: one learning rate for everything, history features at unit scale
-PUBLISHED: dict[str, Any] = {"learning_rate": 3e-4, "history_learning_rate": None, "policy_kwargs": {"history_gain": 1.0}}
+# The defaults of commit a562d46, and again today's: one learning rate for everything, history features at unit scale.
+# The tuning runs had clustering on whenever cluster_freq fell within the budget (the default until the runs of
+# docs/design.md turned it off), so both bases name the ratio
+PUBLISHED: dict[str, Any] = {
+    "learning_rate": 3e-4,
+    "history_learning_rate": None,
+    "cluster_sample_ratio": 0.15,
+    "policy_kwargs": {"history_gain": 1.0},
+}
 # The fix for the regret on fully observed tasks, the default from commit 34e5eed to 48d4c2a: the heads at TD3's
 # rate, the history encoder slower, its features starting near closed. It lost on the partially observed task
-REGRET_FIX: dict[str, Any] = {"learning_rate": 1e-3, "history_learning_rate": 1e-4, "policy_kwargs": {"history_gain": 0.1}}
+REGRET_FIX: dict[str, Any] = {
+    "learning_rate": 1e-3,
+    "history_learning_rate": 1e-4,
+    "cluster_sample_ratio": 0.15,
+    "policy_kwargs": {"history_gain": 0.1},
+}
 
 
 def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
@@ -241,15 +269,11 @@ def suite_jobs(suite: str) -> list[Job]:
     :return: the jobs
     """
     if suite == "quick":
-        algos = ["mvrl", "td3", "sac", "td3_history", "ppo_lstm"]
-        return [
-            Job(algo, "PendulumNoVel-v1", seed, 30_000, hyperparams=mvrl_schedule(algo, 30_000))
-            for seed in range(1, 6)
-            for algo in algos
-        ]
+        algos = ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "ppo_lstm"]
+        return [suite_job(algo, "PendulumNoVel-v1", seed, 30_000) for seed in range(1, 6) for algo in algos]
     if suite == "mujoco":
         envs = ["HalfCheetahNoVel-v5", "HopperNoVel-v5", "Walker2dFlicker-v5"]
-        jobs = mujoco_jobs(envs, [1, 2, 3], ["mvrl", "td3", "sac", "td3_history", "oracle"])
+        jobs = mujoco_jobs(envs, [1, 2, 3], ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"])
         # No regret: MVRL on the fully observed originals, beside the oracle's runs
         return jobs + mujoco_jobs([oracle_env(env) for env in envs], [1, 2, 3], ["mvrl"])
     if suite == "full":
@@ -271,24 +295,26 @@ def suite_jobs(suite: str) -> list[Job]:
 
 def ablation_jobs() -> list[Job]:
     """
-    MVRL with each view off in turn and with clustering off, beside the default, on the reported seeds.
+    MVRL with each view off in turn and with clustering on, beside the default, on the reported seeds.
 
     :return: the jobs
     """
     variants: dict[str, dict[str, Any]] = {
-        "": {},
         "mvrl_no_history": {"policy_kwargs": {"views": ("present", "future")}},
         "mvrl_no_present": {"policy_kwargs": {"views": ("history", "future")}},
         "mvrl_no_future": {"policy_kwargs": {"views": ("history", "present")}},
-        "mvrl_no_clustering": {"cluster_sample_ratio": 0.0},
     }
     tasks = [("PendulumNoVel-v1", 30_000, range(1, 6)), ("HalfCheetahNoVel-v5", MUJOCO_STEPS, range(1, 4))]
-    # The default is the quick and mujoco suites' own MVRL job (the same folder: run once)
+    # The default and clustering on are the quick and mujoco suites' own MVRL jobs (the same folders: run once)
     return [
-        Job("mvrl", env, seed, steps, name, {**mvrl_schedule("mvrl", steps), **overrides}, "ablation" if overrides else None)
+        job
         for env, steps, seeds in tasks
         for seed in seeds
-        for name, overrides in variants.items()
+        for job in (
+            suite_job("mvrl", env, seed, steps),
+            suite_job("mvrl_clustering", env, seed, steps),
+            *(Job("mvrl", env, seed, steps, name, overrides, "ablation") for name, overrides in variants.items()),
+        )
     ]
 
 

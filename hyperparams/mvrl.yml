@@ -1,8 +1,9 @@
 # MVRL on the sb3_mvrl task suite (docs/envs.md) and on the fully observed originals.
 # Budget, exploration noise, learning_starts and MLP sizes are those of td3.yml, so that comparisons are fair;
 # everything else is MVRL's default (learning rate 3e-4, batch 256, tau 0.02, history_length 15, ...).
-# Clustering schedule rule: cluster_freq = n_timesteps / 10, so that every run clusters 10 times (the paper: every
-# 1e5 steps in 1e6). MVRL's default cluster_freq (1e5) follows it for the 1e6-step entries.
+# Clustering is off by default (cluster_sample_ratio=0, docs/design.md); `--hyperparams cluster_sample_ratio:0.15`
+# turns it on. Schedule rule for then: cluster_freq = n_timesteps / 10, so that every run clusters 10 times (the
+# paper: every 1e5 steps in 1e6). MVRL's default cluster_freq (1e5) follows it for the 1e6-step entries.
 
 # Used for envs that are not listed below
 default: &mujoco-defaults

@@ -1,5 +1,6 @@
 """The benchmark runner: its suites, the hyperparameters it passes to train.py, resuming, and the Ray backend."""
 
+import inspect
 import json
 import subprocess
 import sys
@@ -8,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+
+from sb3_mvrl import MVRL
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
@@ -29,17 +32,30 @@ def test_hyperparams_arguments_merge_policy_kwargs():
 
 def test_suites():
     mujoco = run.suite_jobs("mujoco")
-    assert {job.folder.parts[0] for job in mujoco} == {"mvrl", "td3", "sac", "td3_history", "oracle"}
+    assert {job.folder.parts[0] for job in mujoco} == {"mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"}
     # The oracle is TD3 on the fully observed original, and MVRL runs there too (the no-regret check)
     assert {job.env for job in mujoco if job.name == "oracle"} == {"HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"}
     assert {job.env for job in mujoco if job.algo == "mvrl"} >= {"HalfCheetah-v5", "HalfCheetahNoVel-v5"}
+    # The default MVRL is what a user runs: no overrides
+    assert all(not job.hyperparams for job in mujoco + run.suite_jobs("quick") if job.name == "")
+    defaults = inspect.signature(MVRL).parameters
     for suite in ("quick", "mujoco", "ablation"):
+        clustering = set()
         for job in run.suite_jobs(suite):
             assert job.seed in range(1, 6), "the reported suites run seeds 1 to 5 only"
-            if job.algo == "mvrl":
-                # At least 5 clusterings in every MVRL run (cluster_freq from the job, else from mvrl.yml)
-                cluster_freq = job.hyperparams.get("cluster_freq", run.file_entry("mvrl", job.env).get("cluster_freq"))
-                assert job.steps // cluster_freq >= 5, job
+            if job.algo != "mvrl":
+                continue
+            # The job's setting, else mvrl.yml's, else MVRL's default
+            entry = {**run.file_entry("mvrl", job.env), **job.hyperparams}
+            ratio = entry.get("cluster_sample_ratio", defaults["cluster_sample_ratio"].default)
+            if ratio > 0:
+                # At least 5 clusterings in every MVRL run with clustering on
+                assert job.steps // entry.get("cluster_freq", defaults["cluster_freq"].default) >= 5, job
+                clustering.add(job.env)
+            else:
+                assert job.name != "mvrl_clustering", job
+        # Every partially observed task of the suite has MVRL with clustering on
+        assert clustering == {job.env for job in run.suite_jobs(suite) if job.env != run.oracle_env(job.env)}, suite
     assert all(job.seed >= 10 for job in run.suite_jobs("tuning")), "tuning never uses the reported seeds"
     # The ablation's default is the quick and mujoco suites' own MVRL run, not a copy of it
     ablation_defaults = {job.folder for job in run.suite_jobs("ablation") if job.suite is None}
@@ -105,6 +121,7 @@ def test_report_pages(tmp_path: Path):
         fake_run(results, "td3", "HalfCheetahNoVel-v5", seed, [0.0] * 5 + [10.0 * seed])
         fake_run(results, "oracle", "HalfCheetah-v5", seed, [0.0] * 5 + [1000.0])
         fake_run(results, "mvrl", "HalfCheetah-v5", seed, [0.0] * 5 + [900.0])
+        fake_run(results, "mvrl_clustering", "HalfCheetahNoVel-v5", seed, [0.0] * 5 + [200.0])
         fake_run(results, "ablation/mvrl_no_future", "HalfCheetahNoVel-v5", seed, [50.0] * 6, name="mvrl_no_future")
     page = report.benchmarks_page(results, docs)
     # Final means 300 and 30, std across seeds 141.4 and 14.1; last 5: mean of evaluations 2 to 6; 2 s per 1k steps
@@ -114,6 +131,10 @@ def test_report_pages(tmp_path: Path):
     assert "| oracle | 1, 2, 3, 4, 5 | 1000.0 ± 0.0 |" in page and "### HalfCheetah-v5, 20,000 steps" in page
     assert "| mvrl | 1, 2, 3, 4, 5 | 900.0 ± 0.0 | 180.0 ± 0.0 | 2.0 | 0.90 |" in page
     assert "| mvrl_no_future | 1, 2, 3, 4, 5 | 50.0 ± 0.0 |" in page
+    # The ablation table: the default, clustering on, then the variants
+    ablation = page.split("## Ablations")[1]
+    assert ablation.index("| mvrl | 1") < ablation.index("| mvrl_clustering | 1") < ablation.index("| mvrl_no_future |")
+    assert "| mvrl_clustering | 1, 2, 3, 4, 5 | 200.0 ± 0.0 | 40.0 ± 0.0 | 2.0 | 0.20 |" in page
     assert "| td3 | 30.0 [" in page.split("P(MVRL > algorithm)")[1]
     assert "- torch threads per run: 1" in page and "- commits: abc1234" in page
     assert (docs / "benchmarks_HalfCheetahNoVel-v5.png").stat().st_size > 1000

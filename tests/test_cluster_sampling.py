@@ -27,8 +27,8 @@ def filled_buffer(counting_env_fn, ratio: float, size: int = 200, n_envs: int = 
 
 
 def small_mvrl(env, history_length: int = 3, policy_kwargs: dict | None = None, **kwargs) -> MVRL:
-    """An MVRL with a tiny policy, quick to cluster; ``kwargs`` override the short schedule."""
-    schedule = {"learning_starts": 20, "batch_size": 16, **kwargs}
+    """An MVRL with a tiny policy, quick to cluster, clustering on; ``kwargs`` override the short schedule."""
+    schedule = {"learning_starts": 20, "batch_size": 16, "cluster_sample_ratio": 0.15, **kwargs}
     policy_kwargs = policy_kwargs or SMALL_POLICY
     return MVRL("MlpMultiViewPolicy", env, history_length=history_length, policy_kwargs=policy_kwargs, **schedule)
 

@@ -227,7 +227,7 @@ def test_history_gain_sets_the_initial_scale(counting_env_fn):
 
 
 def test_warns_when_clustering_never_runs(counting_env_fn):
-    model = make_model(counting_env_fn, cluster_freq=10_000, learning_starts=5_000)
+    model = make_model(counting_env_fn, cluster_freq=10_000, cluster_sample_ratio=0.15, learning_starts=5_000)
     with pytest.warns(UserWarning, match="before the first clustering at step 10000"):
         model.learn(5_000)
     model = make_model(counting_env_fn, cluster_freq=10_000, cluster_sample_ratio=0.0, learning_starts=5_000)
@@ -236,11 +236,22 @@ def test_warns_when_clustering_never_runs(counting_env_fn):
         model.learn(5_000)
     assert not [w for w in caught if "clustering" in str(w.message)]
     # Clustering within the budget: no warning either
-    model = make_model(counting_env_fn, cluster_freq=2_000, learning_starts=5_000)
+    model = make_model(counting_env_fn, cluster_freq=2_000, cluster_sample_ratio=0.15, learning_starts=5_000)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model.learn(5_000)
     assert not [w for w in caught if "clustering" in str(w.message)] and model._n_clusterings == 2
+
+
+def test_clustering_is_off_by_default(counting_env_fn):
+    model = make_model(counting_env_fn, cluster_freq=200, learning_starts=100, batch_size=16)
+    assert model.cluster_sample_ratio == 0.0 and model.replay_buffer.cluster_sample_ratio == 0.0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model.learn(500)
+    # Past two clustering dates: nothing clustered, no labels, no warning
+    assert model._n_clusterings == 0 and not model.replay_buffer._cluster_members
+    assert not [w for w in caught if "clustering" in str(w.message)]
 
 
 @pytest.mark.parametrize("future_action", [False, True])

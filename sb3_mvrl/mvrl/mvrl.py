@@ -51,16 +51,18 @@ class MVRL(OffPolicyAlgorithm):
     ``history_gain``) narrows the gap to TD3 on fully observed tasks but costs more on partially observed ones
     (docs/design.md), so it is an option, not the default.
 
-    Every ``cluster_freq`` steps the stored transitions are clustered by multi-view k-means over their three
+    Clustering is off by default: with it the return was 13% lower over four tuning seeds of
+    HalfCheetahNoVel-v5 and level on PendulumNoVel-v1 (docs/design.md). ``cluster_sample_ratio > 0`` turns it
+    on: every ``cluster_freq`` steps the stored transitions are clustered by multi-view k-means over their three
     views, as the paper defines them: the history encoding of the window, the present encoding of o_t with
     the action a_t, and the present encoding of the stored next observation o_{t+1} with the reward r_t. From then
     on a share ``cluster_sample_ratio`` of every batch is drawn evenly across the clusters, the rest
     uniformly. The paper instead copies up to N / (2k) transitions per cluster into a second buffer and
     samples whole batches from it on a fraction i / (2i + 16) of the updates (i = min(t // 1e5, 5)): about
     6% of the updates at 100k steps, 19% after 500k, 15% on average up to 1M. Mixing the cluster-balanced
-    share into every batch gives the same expected share (``cluster_sample_ratio=0.15``) without storing any
-    transition twice and with a steadier mix from update to update. ``batch_size_growth=True`` adds the
-    paper's batch growth: ``batch_size * (k + 8) / 8`` after k clusterings, capped at 4 * ``batch_size``.
+    share into every batch gives the same expected share (``cluster_sample_ratio=0.15``, the paper's setting)
+    without storing any transition twice and with a steadier mix from update to update. ``batch_size_growth=True``
+    adds the paper's batch growth: ``batch_size * (k + 8) / 8`` after k clusterings, capped at 4 * ``batch_size``.
 
     :param policy: The policy model to use (``"MlpMultiViewPolicy"`` or a ``MultiViewPolicy`` subclass)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -88,7 +90,8 @@ class MVRL(OffPolicyAlgorithm):
     :param future_coef: weight of the future head's auxiliary loss
     :param n_clusters: number of clusters of the multi-view clustering
     :param cluster_freq: environment steps between two clusterings of the replay buffer
-    :param cluster_sample_ratio: share of each batch drawn evenly across clusters (0 turns clustering off)
+    :param cluster_sample_ratio: share of each batch drawn evenly across clusters (0, the default: no clustering;
+        0.15: the paper's setting)
     :param batch_size_growth: grow the batch size after each clustering, as in the paper
     :param clustering_kwargs: keyword arguments for ``MultiViewKMeans`` (``n_init``, ``max_fit_samples``, ...)
     :param stats_window_size: Window size for the rollout logging
@@ -134,7 +137,7 @@ class MVRL(OffPolicyAlgorithm):
         future_coef: float = 1.0,
         n_clusters: int = 3,
         cluster_freq: int = 100_000,
-        cluster_sample_ratio: float = 0.15,
+        cluster_sample_ratio: float = 0.0,
         batch_size_growth: bool = False,
         clustering_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
