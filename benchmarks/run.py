@@ -282,7 +282,8 @@ def suite_jobs(suite: str) -> list[Job]:
             for body in ("HalfCheetah", "Hopper", "Walker2d", "Ant")
             for variant in ("NoVel", "NoPos", "Flicker", "Noise", "Missing")
         ]
-        return mujoco_jobs(envs, [1, 2, 3, 4, 5], ["mvrl", "td3", "sac", "td3_history", "oracle"], 1_000_000, "full")
+        algos = ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"]
+        return mujoco_jobs(envs, [1, 2, 3, 4, 5], algos, 1_000_000, "full")
     if suite == "ablation":
         return ablation_jobs()
     if suite == "tuning":
