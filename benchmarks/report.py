@@ -217,6 +217,8 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         "separate env. `oracle` is TD3 on the fully observed original of the task; a share is a final mean divided",
         "by the oracle's. Each folder under `benchmarks/results/` holds a run's `evaluations.npz`, `config.yml` and",
         "`run.json` (commit, machine, threads, wall time); `python benchmarks/report.py benchmarks` rebuilds this section.",
+        "The wall time per 1k steps is each run's own, with the other jobs that `run.py --jobs` ran beside it on the",
+        "same machine: compare it within a table, not as a timing of one algorithm alone.",
         "",
     ]
     if not main_runs:

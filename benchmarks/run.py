@@ -4,9 +4,10 @@ hyperparameters of ``hyperparams/ALGO.yml`` and the RL Zoo's evaluation (determi
 episodes on a separate env).
 
 Each finished job leaves its ``evaluations.npz``, ``config.yml`` and a ``run.json`` (commit, machine, threads,
-wall time, final and last-5 returns) in ``benchmarks/results/<algo>/<env_id>_<seed>/`` (a suite with variants,
-such as ``tuning``, in ``benchmarks/results/<suite>/<variant>/<env_id>_<seed>/``). A job whose ``run.json``
-exists is skipped, so a suite can be run over several sittings; ``--dry-run`` lists the jobs and what is done.
+wall time, final and last-5 returns, and for MVRL how many times it clustered) in
+``benchmarks/results/<algo>/<env_id>_<seed>/`` (a suite with variants, such as ``tuning``, in
+``benchmarks/results/<suite>/<variant>/<env_id>_<seed>/``). A job whose ``run.json`` exists is skipped, so a suite
+can be run over several sittings; ``--dry-run`` lists the jobs and what is done.
 
 Jobs run as local subprocesses, ``--jobs`` at a time, or with ``--backend ray`` as Ray tasks of one CPU each,
 on a local Ray instance or on the cluster at ``--address``; either way the results come back to this
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 import yaml
 from results_io import machine
+from stable_baselines3.common.save_util import load_from_zip_file
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -427,6 +429,10 @@ def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) ->
         "machine": machine(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
+    if job.algo == "mvrl":
+        # The evidence that clustering ran as scheduled: the count saved with the final model
+        data, _, _ = load_from_zip_file(run_folder / f"{job.env}.zip", load_data=True, device="cpu")
+        record["n_clusterings"] = int(data["_n_clusterings"])
     return JobResult(job, record, files)
 
 

@@ -92,6 +92,8 @@ def test_ray_backend_runs_a_suite(tmp_path: Path):
         assert list(evaluations["timesteps"]) == [200, 400] and evaluations["results"].shape == (2, 10)
         assert record["final"] == pytest.approx(evaluations["results"][-1].mean())
         assert (record["algo"], record["seed"], record["steps"], record["threads"]) == (job.algo, 1, 400, 1)
+        # MVRL's record says how often it clustered: never, with clustering off by default
+        assert record.get("n_clusterings") == (0 if job.algo == "mvrl" else None)
         config = dict(yaml.load((folder / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
         assert config["learning_starts"] == 100 and config["buffer_size"] == 1_000
 
