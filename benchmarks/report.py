@@ -217,6 +217,8 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         "separate env. `oracle` is TD3 on the fully observed original of the task; a share is a final mean divided",
         "by the oracle's. Each folder under `benchmarks/results/` holds a run's `evaluations.npz`, `config.yml` and",
         "`run.json` (commit, machine, threads, wall time); `python benchmarks/report.py benchmarks` rebuilds this section.",
+        "`mvrl` is MVRL with its defaults, which do not cluster; `mvrl_clustering` turns the paper's clustering on",
+        "(`cluster_sample_ratio=0.15`, `cluster_freq` a tenth of the budget), the one setting it passes to `train.py`.",
         "The wall time per 1k steps is each run's own, with the other jobs that `run.py --jobs` ran beside it on the",
         "same machine: compare it within a table, not as a timing of one algorithm alone.",
         "",

@@ -40,7 +40,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).resolve().parent / "results"
 MUJOCO_STEPS = 100_000
-# The clustering schedule rule: cluster_freq = n_timesteps / 10, so that every run clusters 10 times
+# The clustering schedule rule: cluster_freq = n_timesteps / 10, so that every run with clustering on clusters 10 times
 # (the paper: every 1e5 steps in 1e6)
 MUJOCO_CLUSTER_FREQ = MUJOCO_STEPS // 10
 
@@ -145,7 +145,7 @@ def mujoco_jobs(
     return jobs
 
 
-# The defaults of commit a562d46, and again today's: one learning rate for everything, history features at unit scale.
+# The defaults of commit a562d46: one learning rate for everything, history features at unit scale, clustering on.
 # The tuning runs had clustering on whenever cluster_freq fell within the budget (the default until the runs of
 # docs/design.md turned it off), so both bases name the ratio
 PUBLISHED: dict[str, Any] = {
@@ -202,7 +202,7 @@ def tuning_jobs() -> list[Job]:
         "cheetah_gain0_no_future": settings(
             REGRET_FIX, cluster_freq=off, policy_kwargs={"history_gain": 0.0, "views": HISTORY_PRESENT}
         ),
-        # The default, clustering 10 times as in the benchmark
+        # The published settings clustering 10 times, as mvrl_clustering in the benchmark
         "cheetah_v0_cluster": settings(PUBLISHED, cluster_freq=MUJOCO_CLUSTER_FREQ),
         # The regret fix without the future head, clustering 10 times as in the benchmark
         "cheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
@@ -244,7 +244,7 @@ def tuning_jobs() -> list[Job]:
             PUBLISHED, cluster_freq=off, policy_kwargs={"future_trains_present": False}
         ),
     }
-    # Clustering on and off at the defaults is the open question with the most seeds
+    # Clustering on and off at the published settings: the pair that decided the clustering default
     extra_seeds = {"novelcheetah_v0": (102, 103), "novelcheetah_v0_cluster": (102, 103)}
     # The long runs first, so that two workers finish together
     jobs = [
@@ -265,7 +265,7 @@ SUITES = ("quick", "mujoco", "ablation", "full", "tuning", "smoke")
 
 def suite_jobs(suite: str) -> list[Job]:
     """
-    The jobs of a named suite (``smoke``: two tiny jobs that check the runner and its backends).
+    The jobs of a named suite (``smoke``: three tiny jobs that check the runner and its backends).
 
     :param suite: one of :data:`SUITES`
     :return: the jobs
@@ -292,7 +292,9 @@ def suite_jobs(suite: str) -> list[Job]:
         return tuning_jobs()
     if suite == "smoke":
         tiny = {"learning_starts": 100, "buffer_size": 1_000, "policy_kwargs": {"net_arch": [16]}}
-        return [Job(algo, "Pendulum-v1", 1, 400, hyperparams=tiny, suite="smoke", eval_freq=200) for algo in ("td3", "mvrl")]
+        jobs = [Job(algo, "Pendulum-v1", 1, 400, hyperparams=tiny, suite="smoke", eval_freq=200) for algo in ("td3", "mvrl")]
+        clustering = {**tiny, **clustering_on(400)}
+        return [*jobs, Job("mvrl", "Pendulum-v1", 1, 400, "mvrl_clustering", clustering, "smoke", eval_freq=200)]
     raise ValueError(f"Unknown suite {suite!r}: choose one of {SUITES}.")
 
 

@@ -39,7 +39,7 @@ def test_suites():
     # The default MVRL is what a user runs: no overrides
     assert all(not job.hyperparams for job in mujoco + run.suite_jobs("quick") if job.name == "")
     defaults = inspect.signature(MVRL).parameters
-    for suite in ("quick", "mujoco", "ablation"):
+    for suite in ("quick", "mujoco", "ablation", "full"):
         clustering = set()
         for job in run.suite_jobs(suite):
             assert job.seed in range(1, 6), "the reported suites run seeds 1 to 5 only"
@@ -77,7 +77,7 @@ def test_dry_run_lists_what_is_done(tmp_path: Path):
         check=True,
     ).stdout
     assert "done  smoke/td3/Pendulum-v1_1" in output and "todo  smoke/mvrl/Pendulum-v1_1" in output
-    assert "1 of 2 done" in output
+    assert "1 of 3 done" in output
 
 
 def test_ray_backend_runs_a_suite(tmp_path: Path):
@@ -92,8 +92,8 @@ def test_ray_backend_runs_a_suite(tmp_path: Path):
         assert list(evaluations["timesteps"]) == [200, 400] and evaluations["results"].shape == (2, 10)
         assert record["final"] == pytest.approx(evaluations["results"][-1].mean())
         assert (record["algo"], record["seed"], record["steps"], record["threads"]) == (job.algo, 1, 400, 1)
-        # MVRL's record says how often it clustered: never, with clustering off by default
-        assert record.get("n_clusterings") == (0 if job.algo == "mvrl" else None)
+        # MVRL's record says how often it clustered: never by default, every 40 steps with clustering on
+        assert record.get("n_clusterings") == {"td3": None, "mvrl": 0, "mvrl_clustering": 10}[job.name or job.algo]
         config = dict(yaml.load((folder / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
         assert config["learning_starts"] == 100 and config["buffer_size"] == 1_000
 
@@ -159,3 +159,11 @@ def test_tuning_table_replaces_only_between_markers(tmp_path: Path):
     # Best final mean first
     assert text.index("| new |") < text.index("| v0 |")
     assert "| v0 | `{}` | abc1234 | 10: -300, 11: -200 | -250 | -550 |" in text
+
+
+@pytest.mark.parametrize("page, marker", [("benchmarks.md", "report"), ("design.md", "tuning")])
+def test_generated_sections_have_their_markers(page: str, marker: str):
+    # report.py writes between them and refuses a page without them
+    text = (BENCHMARKS.parent / "docs" / page).read_text()
+    assert text.count(f"<!-- {marker}:begin -->") == 1 and text.count(f"<!-- {marker}:end -->") == 1
+    assert text.index(f"<!-- {marker}:begin -->") < text.index(f"<!-- {marker}:end -->")

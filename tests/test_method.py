@@ -107,6 +107,7 @@ def test_cluster_replay_buffer_recovers_planted_clusters(counting_env_fn, kind):
         counting_env_fn,
         history_length=1,
         n_clusters=n_clusters,
+        cluster_sample_ratio=0.15,
         clustering_kwargs=dict(n_init=10),
         policy_kwargs=policy_kwargs,
     )
@@ -251,7 +252,16 @@ def test_clustering_is_off_by_default(counting_env_fn):
         model.learn(500)
     # Past two clustering dates: nothing clustered, no labels, no warning
     assert model._n_clusterings == 0 and not model.replay_buffer._cluster_members
-    assert not [w for w in caught if "clustering" in str(w.message)]
+    # Nor a warning that the budget ends before the first clustering
+    model = make_model(counting_env_fn, cluster_freq=10_000, learning_starts=100, batch_size=16)
+    with warnings.catch_warnings(record=True) as more:
+        warnings.simplefilter("always")
+        model.learn(200)
+    assert not [w for w in caught + more if "clustering" in str(w.message)]
+    # Settings that act only on clustering say so when it is off
+    for ignored in ({"batch_size_growth": True}, {"clustering_kwargs": {"n_init": 2}}):
+        with pytest.warns(UserWarning, match="act only with clustering on"):
+            make_model(counting_env_fn, **ignored)
 
 
 @pytest.mark.parametrize("future_action", [False, True])

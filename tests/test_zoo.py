@@ -186,16 +186,15 @@ def test_optimize_workers_share_journal_study(tmp_path: Path):
     assert pids == sorted(worker.pid for worker in workers for _ in range(n_trials))
 
 
-def test_sampler_builds_mvrl(monkeypatch: pytest.MonkeyPatch):
+def test_sampler_builds_mvrl():
     from rl_zoo3 import hyperparams_opt
 
-    import sb3_mvrl.zoo.hyperparams_opt
     from sb3_mvrl.zoo import convert_mvrl_params, sample_mvrl_params
 
     assert hyperparams_opt.HYPERPARAMS_SAMPLER["mvrl"] is sample_mvrl_params
     assert hyperparams_opt.HYPERPARAMS_CONVERTER["mvrl"] is convert_mvrl_params
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    future_heads = []
+    future_heads, clustering = [], []
     for _ in range(6):
         trial = study.ask()
         params = sample_mvrl_params(trial, 1, 1, {})
@@ -218,15 +217,14 @@ def test_sampler_builds_mvrl(monkeypatch: pytest.MonkeyPatch):
             assert model.policy.views == ("history", "present")
             head_settings = {"future_coef", "future_action", "future_features", "future_trains_present", "normalize_future"}
             assert not head_settings & set(trial.params)
-        assert "cluster_sample_ratio" not in inspect.signature(MVRL).parameters or "cluster_sample_ratio" in trial.params
-    assert set(future_heads) == {False, True}
-
-    def with_clustering(policy, env, cluster_sample_ratio: float = 0.5):
-        raise NotImplementedError
-
-    monkeypatch.setattr(sb3_mvrl.zoo.hyperparams_opt, "MVRL", with_clustering)
-    trial = study.ask()
-    assert 0.0 <= sample_mvrl_params(trial, 1, 1, {})["cluster_sample_ratio"] <= 1.0
+        clustering.append(trial.params["clustering"])
+        if trial.params["clustering"]:
+            assert model.cluster_sample_ratio == trial.params["cluster_sample_ratio"]
+            assert 0.05 <= model.cluster_sample_ratio <= 0.5
+        else:
+            # Off, as by default: no ratio sampled
+            assert model.cluster_sample_ratio == 0.0 and "cluster_sample_ratio" not in trial.params
+    assert set(future_heads) == {False, True} and set(clustering) == {False, True}
 
 
 def test_register_is_idempotent():
@@ -313,13 +311,12 @@ def test_mvrl_budget_matches_td3():
 
 
 @pytest.mark.parametrize("env_id", sorted([*SUITE, "default"]))
-def test_mvrl_entries_cluster_within_their_budget(env_id: str):
+def test_mvrl_entries_schedule_clusters_within_their_budget(env_id: str):
     entry = load("mvrl")[env_id]
-    defaults = inspect.signature(MVRL).parameters
-    ratio = entry.get("cluster_sample_ratio", defaults["cluster_sample_ratio"].default)
-    cluster_freq = entry.get("cluster_freq", defaults["cluster_freq"].default)
-    # Clustering on: at least 5 clusterings in the budget (the rule is n_timesteps / 10)
-    assert ratio == 0 or entry["n_timesteps"] // cluster_freq >= 5
+    cluster_freq = entry.get("cluster_freq", inspect.signature(MVRL).parameters["cluster_freq"].default)
+    # Clustering turned on (--hyperparams cluster_sample_ratio:0.15) clusters at least 5 times in the file's budget
+    # (the rule is n_timesteps / 10)
+    assert entry["n_timesteps"] // cluster_freq >= 5
 
 
 # Every entry, plus each file's "default" on a task that the file does not list

@@ -118,7 +118,7 @@ def draw(path: str) -> None:
     )
     labels = "labels; from then on a share\ncluster_sample_ratio of each batch\nis drawn evenly across the clusters"
     ax.text(9.2, 0.35, labels, fontsize=8)
-    title = "MVRL: three views of each step, TD3 on the fused features, clustering of the replay buffer"
+    title = "MVRL: three views of each step, TD3 on the fused features, optional clustering of the replay buffer"
     ax.text(0.2, 6.0, title, fontsize=12)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)

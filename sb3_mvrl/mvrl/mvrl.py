@@ -187,6 +187,15 @@ class MVRL(OffPolicyAlgorithm):
             )
         # Bad clustering settings fail now rather than at the first clustering, cluster_freq steps into training
         MultiViewKMeans(n_clusters=n_clusters, **(clustering_kwargs or {})).check_params()
+        # Clustering is off by default: settings that only act on clustering would be silently ignored
+        clustering_only = (("batch_size_growth", batch_size_growth), ("clustering_kwargs", clustering_kwargs))
+        ignored = [name for name, given in clustering_only if given]
+        if cluster_sample_ratio == 0 and ignored:
+            warnings.warn(
+                f"{' and '.join(ignored)} act only with clustering on, which is off (cluster_sample_ratio=0, the "
+                "default): pass cluster_sample_ratio > 0 (the paper's is 0.15) to turn it on.",
+                stacklevel=2,
+            )
         policy_kwargs = dict(policy_kwargs or {})
         if policy_kwargs.setdefault("history_length", history_length) != history_length:
             raise ValueError(

@@ -1,6 +1,5 @@
 """Optuna sampler of MVRL hyperparameters for the RL Zoo's ``-optimize``."""
 
-import inspect
 import os
 import socket
 from typing import Any
@@ -8,7 +7,6 @@ from typing import Any
 import optuna
 from rl_zoo3.hyperparams_opt import convert_offpolicy_params
 
-from sb3_mvrl.mvrl import MVRL
 from sb3_mvrl.mvrl.policies import VIEWS
 
 # Names of the RL Zoo's off-policy net sizes (small [64, 64], medium [256, 256], big [400, 300])
@@ -42,6 +40,8 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         "normalize_future",
     )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
+    # Clustering on is the sampled cluster_sample_ratio; off leaves MVRL's default (0)
+    hyperparams.pop("clustering", None)
     if "future_head" in hyperparams:
         future_head = hyperparams.pop("future_head")
         history_kwargs["views"] = VIEWS if future_head else tuple(view for view in VIEWS if view != "future")
@@ -56,7 +56,8 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     Sampler for MVRL hyperparams, with the signature of the RL Zoo's samplers.
 
     The sampled ``policy_kwargs`` replace those of the hyperparameter file, as for the RL Zoo's own algorithms.
-    ``cluster_sample_ratio`` is sampled only when this version of ``MVRL`` takes it.
+    Clustering is off in about half of the trials, as by default; ``cluster_freq`` is the file's, which is a
+    tenth of the file's ``n_timesteps``.
 
     :param trial: the Optuna trial
     :param n_actions: size of the action space (unused: MVRL builds its own exploration noise)
@@ -89,8 +90,9 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         sampled["future_features"] = trial.suggest_categorical("future_features", [False, True])
         sampled["future_trains_present"] = trial.suggest_categorical("future_trains_present", [False, True])
         sampled["normalize_future"] = trial.suggest_categorical("normalize_future", [False, True])
-    if "cluster_sample_ratio" in inspect.signature(MVRL).parameters:
-        sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.0, 1.0)
+    # Clustering off (the default) or on, with the share of cluster-balanced samples around the paper's 0.15
+    if trial.suggest_categorical("clustering", [False, True]):
+        sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.05, 0.5, log=True)
 
     trial.set_user_attr("gamma", 1 - sampled["one_minus_gamma"])
     trial.set_user_attr("batch_size", 2 ** sampled["batch_size_pow"])
