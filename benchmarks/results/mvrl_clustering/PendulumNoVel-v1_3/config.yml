@@ -1,0 +1,15 @@
+!!python/object/apply:collections.OrderedDict
+- - - buffer_size
+    - 200000
+  - - cluster_freq
+    - 3000
+  - - cluster_sample_ratio
+    - 0.15
+  - - gamma
+    - 0.98
+  - - learning_starts
+    - 10000
+  - - n_timesteps
+    - 30000
+  - - policy
+    - MlpMultiViewPolicy
