@@ -208,6 +208,8 @@ def tuning_jobs() -> list[Job]:
         "cheetah_new": settings(NO_FUTURE, cluster_freq=MUJOCO_CLUSTER_FREQ),
         # The future head's targets standardised by their running statistics, at the defaults
         "cheetah_norm": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"normalize_future": True}),
+        # The history GRU on symlog of the observations: the velocities saturate its gates otherwise
+        "cheetah_symlog": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_symlog": True}),
         # Standardised targets at a tenth of the weight: about the published loss's weight on HalfCheetahNoVel-v5,
         # whose raw targets have a mean square near 0.16 (benchmarks/results/future_target_scale.jsonl)
         "cheetah_norm_coef": settings(PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}),
@@ -237,6 +239,7 @@ def tuning_jobs() -> list[Job]:
         # Clustering measured at the published settings: novelcheetah_v0 with clustering every 1e4 steps
         "novelcheetah_v0_cluster": settings(PUBLISHED, cluster_freq=MUJOCO_CLUSTER_FREQ),
         "novelcheetah_norm": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"normalize_future": True}),
+        "novelcheetah_symlog": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_symlog": True}),
         "novelcheetah_norm_coef": settings(
             PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}
         ),

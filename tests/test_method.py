@@ -332,6 +332,30 @@ def test_future_loss_kept_out_of_the_present_mlp(counting_env_fn, future_action,
     assert not loaded.policy.future_trains_present and not loaded.critic.features_extractor.future_trains_present
 
 
+def test_history_symlog_transforms_only_the_history_input(counting_env_fn, tmp_path):
+    model = make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, "history_symlog": True})
+    plain = make_model(counting_env_fn, policy_kwargs=SMALL_POLICY)
+    symlog, raw = model.critic.features_extractor, plain.critic.features_extractor
+    raw.load_state_dict(symlog.state_dict())
+    observations, window = th.randn(4, 3), 30 * th.randn(4, 5, 3)
+    actions, mask = th.rand(4, 5, 2), th.ones(4, 5)
+    views = symlog.encode_views(observations, window, actions, mask)
+    # The same weights reading symlog(window) by hand: the history view is the GRU on the transformed window
+    by_hand = raw.encode_views(observations, th.sign(window) * th.log1p(window.abs()), actions, mask)
+    th.testing.assert_close(views["history"], by_hand["history"])
+    assert not th.allclose(views["history"], raw.encode_views(observations, window, actions, mask)["history"])
+    # The present view reads the raw observation
+    th.testing.assert_close(views["present"], by_hand["present"])
+    # Every encoder of the policy has it, and save/load keeps it
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=model.get_env())
+    for policy in (model.policy, loaded.policy):
+        assert policy.history_symlog
+        encoders = (policy.critic.features_extractor, policy.critic_target.features_extractor)
+        assert all(encoder.history_symlog for encoder in encoders)
+    assert not plain.policy.history_symlog and not raw.history_symlog
+
+
 def test_future_target_norm_holds_the_statistics_of_every_batch():
     rng = np.random.default_rng(0)
     # Scales as far apart as a joint angle, a joint velocity and a reward

@@ -194,8 +194,8 @@ def test_sampler_builds_mvrl():
     assert hyperparams_opt.HYPERPARAMS_SAMPLER["mvrl"] is sample_mvrl_params
     assert hyperparams_opt.HYPERPARAMS_CONVERTER["mvrl"] is convert_mvrl_params
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    future_heads, clustering = [], []
-    for _ in range(6):
+    future_heads, clustering, symlog = [], [], []
+    for _ in range(10):
         trial = study.ask()
         params = sample_mvrl_params(trial, 1, 1, {})
         # --trial-id converts the stored params back into the same keyword arguments
@@ -203,6 +203,8 @@ def test_sampler_builds_mvrl():
         model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
         assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]
+        assert model.policy.history_symlog == trial.params["history_symlog"]
+        symlog.append(trial.params["history_symlog"])
         future_heads.append(trial.params["future_head"])
         if trial.params["future_head"]:
             assert model.policy.views == ("history", "present", "future")
@@ -224,7 +226,7 @@ def test_sampler_builds_mvrl():
         else:
             # Off, as by default: no ratio sampled
             assert model.cluster_sample_ratio == 0.0 and "cluster_sample_ratio" not in trial.params
-    assert set(future_heads) == {False, True} and set(clustering) == {False, True}
+    assert set(future_heads) == set(clustering) == set(symlog) == {False, True}
 
 
 def test_register_is_idempotent():

@@ -142,6 +142,9 @@ class MultiViewExtractor(nn.Module):
       (truncated backpropagation through time): the features are the same, the backward pass is cheaper.
       The LayerNorm's gain starts at ``history_gain``: below 1 the history view starts near closed and opens
       as far as the losses find it useful, instead of entering the heads at unit scale however little it carries.
+      With ``history_symlog`` the GRU reads the window's observations through symlog(x) = sign(x) log(1 + |x|):
+      large inputs (MuJoCo joint velocities reach tens) saturate its gates at initialisation, while symlog
+      leaves small ones nearly as they are, with no statistics to keep.
     - present: an MLP over the current observation.
     - future (unless ``future_action``, where the critic holds the future head): a head on (history, present)
       that predicts the next observation and the reward, trained by :func:`future_loss`; with
@@ -162,6 +165,7 @@ class MultiViewExtractor(nn.Module):
     :param future_features: the future head's prediction is part of the features
     :param future_trains_present: the future head's loss reaches the present MLP (False: the history encoder only)
     :param history_gain: initial gain of the history features' LayerNorm
+    :param history_symlog: the GRU reads symlog of the window's observations
     :param activation_fn: activation function
     """
 
@@ -179,6 +183,7 @@ class MultiViewExtractor(nn.Module):
         future_features: bool = True,
         future_trains_present: bool = True,
         history_gain: float = 1.0,
+        history_symlog: bool = False,
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
         super().__init__()
@@ -199,6 +204,8 @@ class MultiViewExtractor(nn.Module):
                 "future_action, future_features and future_trains_present set up the future head, which the views "
                 f"do not include: add 'future' to views (got {views}) or leave them at their defaults."
             )
+        if history_symlog and "history" not in self.views:
+            raise ValueError(f"history_symlog transforms the history GRU's input, but views {views} have no 'history'.")
         if not future_trains_present and "present" not in self.views:
             raise ValueError(
                 f"future_trains_present=False keeps the future loss out of the present MLP, but views {views} have "
@@ -216,6 +223,7 @@ class MultiViewExtractor(nn.Module):
             self.history_norm = nn.LayerNorm(history_hidden_size)
             nn.init.constant_(self.history_norm.weight, history_gain)
             features_dim += history_hidden_size
+        self.history_symlog = history_symlog
         if "present" in self.views:
             self.present_net = nn.Sequential(nn.Linear(self.obs_dim, present_dim), activation_fn())
             features_dim += present_dim
@@ -247,7 +255,10 @@ class MultiViewExtractor(nn.Module):
         """
         embeddings: dict[str, th.Tensor] = {}
         if "history" in self.views:
-            steps = th.cat([history_observations.flatten(2), history_actions, history_mask.unsqueeze(-1)], dim=-1)
+            window = history_observations.flatten(2)
+            if self.history_symlog:
+                window = th.sign(window) * th.log1p(window.abs())
+            steps = th.cat([window, history_actions, history_mask.unsqueeze(-1)], dim=-1)
             chunk = self.history_chunk_size
             if steps.shape[1] % chunk:
                 # Zeros before the oldest step are padding, as at an episode start (their mask channel is 0)
@@ -490,6 +501,8 @@ class MultiViewPolicy(BasePolicy):
         False: the present MLP learns from the critic loss alone
     :param history_gain: initial gain of the history features' LayerNorm (below 1: the history view starts
         near closed)
+    :param history_symlog: the history GRU reads symlog(x) = sign(x) log(1 + |x|) of the window's observations,
+        so that large observations (joint velocities) do not saturate its gates
     :param normalize_future: the future head predicts its targets standardised by their running mean and
         variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
     :param share_features_extractor: whether the actor reads the critic's encoder (see above)
@@ -522,6 +535,7 @@ class MultiViewPolicy(BasePolicy):
         future_features: bool = True,
         future_trains_present: bool = True,
         history_gain: float = 1.0,
+        history_symlog: bool = False,
         normalize_future: bool = False,
         share_features_extractor: bool = True,
         n_critics: int = 2,
@@ -562,6 +576,7 @@ class MultiViewPolicy(BasePolicy):
         self.future_features = future_features
         self.future_trains_present = future_trains_present
         self.history_gain = history_gain
+        self.history_symlog = history_symlog
         self.normalize_future = normalize_future
         self.share_features_extractor = share_features_extractor
         self.n_critics = n_critics
@@ -577,6 +592,7 @@ class MultiViewPolicy(BasePolicy):
             future_features=future_features,
             future_trains_present=future_trains_present,
             history_gain=history_gain,
+            history_symlog=history_symlog,
             activation_fn=activation_fn,
         )
         if normalize_future and "future" not in self.views:
@@ -657,6 +673,7 @@ class MultiViewPolicy(BasePolicy):
                 future_features=self.future_features,
                 future_trains_present=self.future_trains_present,
                 history_gain=self.history_gain,
+                history_symlog=self.history_symlog,
                 normalize_future=self.normalize_future,
                 share_features_extractor=self.share_features_extractor,
                 n_critics=self.n_critics,

@@ -34,6 +34,7 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     names = (
         "history_hidden_size",
         "history_chunk_size",
+        "history_symlog",
         "future_action",
         "future_features",
         "future_trains_present",
@@ -78,6 +79,8 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
         # Window steps per GRU step; every sampled history_length is at least 5
         "history_chunk_size": trial.suggest_categorical("history_chunk_size", [1, 3, 5]),
+        # Whether the GRU reads symlog of the observations (large ones saturate its gates)
+        "history_symlog": trial.suggest_categorical("history_symlog", [False, True]),
         # Whether the policy has the future head at all
         "future_head": trial.suggest_categorical("future_head", [False, True]),
     }
