@@ -1,6 +1,8 @@
 """
 Scale of the future head's targets (next observation, reward) per task: the variance of each dimension, and the
-mean squared target, which sets the size of the head's loss when the targets are not standardised.
+mean squared target, which sets the size of the head's loss when the targets are not standardised. Also the share
+of the history GRU's input pre-activations beyond ±2 (where its sigmoid and tanh gates saturate) at
+initialisation, on these observations read raw and through symlog (``history_symlog``).
 
 Steps are taken with uniform random actions (what the replay buffer holds after ``learning_starts``), or with a
 trained MVRL model's deterministic actions (``--model``, one path per env).
@@ -13,10 +15,12 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from results_io import append_result, machine
 
 import sb3_mvrl.envs  # noqa: F401 (registers the partially observed tasks)
 from sb3_mvrl import MVRL
+from sb3_mvrl.mvrl.policies import MultiViewExtractor
 
 
 def targets(env_id: str, steps: int, seed: int, model_path: str | None) -> np.ndarray:
@@ -45,6 +49,29 @@ def targets(env_id: str, steps: int, seed: int, model_path: str | None) -> np.nd
     return np.array(rows)
 
 
+def gru_saturation(env_id: str, observations: np.ndarray, seed: int, symlog: bool) -> float:
+    """
+    :param env_id: the task (for its spaces)
+    :param observations: (steps, obs_dim) observations in the order they came
+    :param seed: seed of the GRU's initialisation and of the uniform random actions beside the observations
+    :param symlog: read the observations through symlog, as ``history_symlog=True`` does
+    :return: the share of the GRU's input pre-activations (over every gate and every window chunk) beyond ±2
+    """
+    env = gym.make(env_id)
+    th.manual_seed(seed)
+    extractor = MultiViewExtractor(env.observation_space, env.action_space, history_symlog=symlog)  # type: ignore[arg-type]
+    chunk, action_dim = extractor.history_chunk_size, int(np.prod(env.action_space.shape))
+    window = th.as_tensor(observations, dtype=th.float32)
+    if symlog:
+        window = th.sign(window) * th.log1p(window.abs())
+    actions = 2 * th.rand(len(window), action_dim) - 1
+    steps = th.cat([window, actions, th.ones(len(window), 1)], dim=1)
+    chunks = steps[: len(steps) // chunk * chunk].reshape(-1, chunk * steps.shape[1])
+    gru = extractor.history_gru
+    pre_activations = chunks @ gru.weight_ih_l0.T + gru.bias_ih_l0
+    return float((pre_activations.abs() > 2).float().mean())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v5", "HalfCheetahNoVel-v5"])
@@ -67,11 +94,15 @@ def main() -> None:
             "observation_variance": [round(float(v), 4) for v in variance[:-1]],
             "reward_variance": round(float(variance[-1]), 4),
             "mean_squared_observation": round(float(np.square(rows[:, :-1]).mean()), 4),
+            "gru_saturated_raw": round(gru_saturation(env_id, rows[:, :-1], args.seed, symlog=False), 4),
+            "gru_saturated_symlog": round(gru_saturation(env_id, rows[:, :-1], args.seed, symlog=True), 4),
             "machine": machine(),
         }
         print(
             f"{env_id} ({result['policy']}): observation variance {variance[:-1].min():.3g} to {variance[:-1].max():.3g}, "
-            f"mean squared observation {result['mean_squared_observation']:.3g}, reward variance {variance[-1]:.3g}"
+            f"mean squared observation {result['mean_squared_observation']:.3g}, reward variance {variance[-1]:.3g}, "
+            f"GRU input pre-activations beyond ±2: {result['gru_saturated_raw']:.1%} raw, "
+            f"{result['gru_saturated_symlog']:.1%} through symlog"
         )
         append_result(args.results, result)
 
