@@ -142,7 +142,7 @@ class MultiViewExtractor(nn.Module):
       (truncated backpropagation through time): the features are the same, the backward pass is cheaper.
       The LayerNorm's gain starts at ``history_gain``: below 1 the history view starts near closed and opens
       as far as the losses find it useful, instead of entering the heads at unit scale however little it carries.
-      With ``history_symlog`` the GRU reads the window's observations through symlog(x) = sign(x) log(1 + |x|):
+      With ``history_symlog`` the GRU reads the window's observations through ``symlog(x) = sign(x) * log(1 + abs(x))``:
       large inputs (MuJoCo joint velocities reach tens) saturate its gates at initialisation, while symlog
       leaves small ones nearly as they are, with no statistics to keep.
     - present: an MLP over the current observation.
@@ -501,7 +501,7 @@ class MultiViewPolicy(BasePolicy):
         False: the present MLP learns from the critic loss alone
     :param history_gain: initial gain of the history features' LayerNorm (below 1: the history view starts
         near closed)
-    :param history_symlog: the history GRU reads symlog(x) = sign(x) log(1 + |x|) of the window's observations,
+    :param history_symlog: the history GRU reads ``symlog(x) = sign(x) * log(1 + abs(x))`` of the window's observations,
         so that large observations (joint velocities) do not saturate its gates
     :param normalize_future: the future head predicts its targets standardised by their running mean and
         variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
