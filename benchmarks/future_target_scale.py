@@ -20,7 +20,7 @@ from results_io import append_result, machine
 
 import sb3_mvrl.envs  # noqa: F401 (registers the partially observed tasks)
 from sb3_mvrl import MVRL
-from sb3_mvrl.mvrl.policies import MultiViewExtractor
+from sb3_mvrl.mvrl.policies import MultiViewExtractor, symlog
 
 
 def targets(env_id: str, steps: int, seed: int, model_path: str | None) -> np.ndarray:
@@ -49,21 +49,21 @@ def targets(env_id: str, steps: int, seed: int, model_path: str | None) -> np.nd
     return np.array(rows)
 
 
-def gru_saturation(env_id: str, observations: np.ndarray, seed: int, symlog: bool) -> float:
+def gru_saturation(env_id: str, observations: np.ndarray, seed: int, through_symlog: bool) -> float:
     """
     :param env_id: the task (for its spaces)
     :param observations: (steps, obs_dim) observations in the order they came
     :param seed: seed of the GRU's initialisation and of the uniform random actions beside the observations
-    :param symlog: read the observations through symlog, as ``history_symlog=True`` does
+    :param through_symlog: read the observations through symlog, as ``history_symlog=True`` does
     :return: the share of the GRU's input pre-activations (over every gate and every window chunk) beyond ±2
     """
     env = gym.make(env_id)
     th.manual_seed(seed)
-    extractor = MultiViewExtractor(env.observation_space, env.action_space, history_symlog=symlog)  # type: ignore[arg-type]
+    extractor = MultiViewExtractor(env.observation_space, env.action_space)  # type: ignore[arg-type]
     chunk, action_dim = extractor.history_chunk_size, int(np.prod(env.action_space.shape))
     window = th.as_tensor(observations, dtype=th.float32)
-    if symlog:
-        window = th.sign(window) * th.log1p(window.abs())
+    if through_symlog:
+        window = symlog(window)
     actions = 2 * th.rand(len(window), action_dim) - 1
     steps = th.cat([window, actions, th.ones(len(window), 1)], dim=1)
     chunks = steps[: len(steps) // chunk * chunk].reshape(-1, chunk * steps.shape[1])
@@ -94,8 +94,8 @@ def main() -> None:
             "observation_variance": [round(float(v), 4) for v in variance[:-1]],
             "reward_variance": round(float(variance[-1]), 4),
             "mean_squared_observation": round(float(np.square(rows[:, :-1]).mean()), 4),
-            "gru_saturated_raw": round(gru_saturation(env_id, rows[:, :-1], args.seed, symlog=False), 4),
-            "gru_saturated_symlog": round(gru_saturation(env_id, rows[:, :-1], args.seed, symlog=True), 4),
+            "gru_saturated_raw": round(gru_saturation(env_id, rows[:, :-1], args.seed, through_symlog=False), 4),
+            "gru_saturated_symlog": round(gru_saturation(env_id, rows[:, :-1], args.seed, through_symlog=True), 4),
             "machine": machine(),
         }
         print(

@@ -42,7 +42,10 @@ RESULTS = Path(__file__).resolve().parent / "results"
 MUJOCO_STEPS = 100_000
 # The clustering schedule rule: cluster_freq = n_timesteps / 10, so that every run with clustering on clusters 10 times
 # (the paper: every 1e5 steps in 1e6)
-MUJOCO_CLUSTER_FREQ = MUJOCO_STEPS // 10
+CLUSTERINGS_PER_RUN = 10
+MUJOCO_CLUSTER_FREQ = MUJOCO_STEPS // CLUSTERINGS_PER_RUN
+# The paper's share of cluster-balanced samples (MVRL's default is 0: clustering off)
+PAPER_CLUSTER_SAMPLE_RATIO = 0.15
 
 
 @dataclass(frozen=True)
@@ -99,7 +102,7 @@ def clustering_on(steps: int) -> dict[str, Any]:
     :param steps: training steps
     :return: the overrides
     """
-    return {"cluster_freq": steps // 10, "cluster_sample_ratio": 0.15}
+    return {"cluster_freq": steps // CLUSTERINGS_PER_RUN, "cluster_sample_ratio": PAPER_CLUSTER_SAMPLE_RATIO}
 
 
 def suite_job(algo: str, env: str, seed: int, steps: int, suite: str | None = None) -> Job:
@@ -151,7 +154,7 @@ def mujoco_jobs(
 PUBLISHED: dict[str, Any] = {
     "learning_rate": 3e-4,
     "history_learning_rate": None,
-    "cluster_sample_ratio": 0.15,
+    "cluster_sample_ratio": PAPER_CLUSTER_SAMPLE_RATIO,
     "policy_kwargs": {"history_gain": 1.0},
 }
 # The fix for the regret on fully observed tasks, the default from commit 34e5eed to 48d4c2a: the heads at TD3's
@@ -159,7 +162,7 @@ PUBLISHED: dict[str, Any] = {
 REGRET_FIX: dict[str, Any] = {
     "learning_rate": 1e-3,
     "history_learning_rate": 1e-4,
-    "cluster_sample_ratio": 0.15,
+    "cluster_sample_ratio": PAPER_CLUSTER_SAMPLE_RATIO,
     "policy_kwargs": {"history_gain": 0.1},
 }
 

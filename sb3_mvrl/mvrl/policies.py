@@ -31,6 +31,14 @@ def make_future_head(input_dim: int, future_dim: int, obs_dim: int, activation_f
     return nn.Sequential(nn.Linear(input_dim, future_dim), activation_fn(), nn.Linear(future_dim, obs_dim + 1))
 
 
+def symlog(x: th.Tensor) -> th.Tensor:
+    """
+    :param x: any tensor
+    :return: ``sign(x) * log(1 + abs(x))``: large values compressed, small ones nearly unchanged
+    """
+    return th.sign(x) * th.log1p(x.abs())
+
+
 def future_loss(prediction: th.Tensor, next_observations: th.Tensor, rewards: th.Tensor) -> th.Tensor:
     """
     Auxiliary loss of a future head: squared error of the predicted next observation and reward.
@@ -257,7 +265,7 @@ class MultiViewExtractor(nn.Module):
         if "history" in self.views:
             window = history_observations.flatten(2)
             if self.history_symlog:
-                window = th.sign(window) * th.log1p(window.abs())
+                window = symlog(window)
             steps = th.cat([window, history_actions, history_mask.unsqueeze(-1)], dim=-1)
             chunk = self.history_chunk_size
             if steps.shape[1] % chunk:
