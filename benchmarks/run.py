@@ -251,7 +251,11 @@ def tuning_jobs() -> list[Job]:
         ),
     }
     # Clustering on and off at the published settings: the pair that decided the clustering default
-    extra_seeds = {"novelcheetah_v0": (102, 103), "novelcheetah_v0_cluster": (102, 103)}
+    extra_seeds = {
+        "novelcheetah_v0": (102, 103),
+        "novelcheetah_v0_cluster": (102, 103),
+        "novelcheetah_symlog": (102, 103),
+    }
     # The long runs first, so that two workers finish together
     jobs = [
         Job("td3" if overrides is None else "mvrl", env, seed, MUJOCO_STEPS, name, overrides or {}, "tuning")
