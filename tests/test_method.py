@@ -356,6 +356,49 @@ def test_history_symlog_transforms_only_the_history_input(counting_env_fn, tmp_p
     assert not plain.policy.history_symlog and not raw.history_symlog
 
 
+@pytest.mark.parametrize("future_action", [False, True])
+def test_future_symlog_compresses_only_the_next_observation(counting_env_fn, future_action, monkeypatch, tmp_path):
+    settings = {**SMALL_POLICY, "future_action": future_action}
+    model = make_model(counting_env_fn, policy_kwargs={**settings, "future_symlog": True}, learning_rate=3e-3)
+    next_observations, rewards = 50 * th.randn(64, 3), 20 * th.randn(64, 1)
+    targets = model.policy.future_targets(next_observations, rewards, update=True)
+    th.testing.assert_close(targets[0], th.sign(next_observations) * th.log1p(next_observations.abs()))
+    assert targets[1] is rewards
+
+    # train() fits the head to these targets: stored next observations far from unit scale, rewards as they are
+    rng = np.random.default_rng(0)
+    stored_next, stored_rewards = [], []
+    for _ in range(200):
+        obs, action = rng.normal(size=3), rng.uniform(-1, 1, size=2)
+        stored_next.append(50 * obs + 10)
+        stored_rewards.append(20 * action[0] + 5)
+        add(model, obs, stored_next[-1], action, stored_rewards[-1], True)
+    seen = []
+
+    def recording_loss(prediction: th.Tensor, next_observations: th.Tensor, rewards: th.Tensor) -> th.Tensor:
+        seen.append((next_observations.detach(), rewards.detach()))
+        return future_loss(prediction, next_observations, rewards)
+
+    monkeypatch.setattr("sb3_mvrl.mvrl.mvrl.future_loss", recording_loss)
+    model.train(gradient_steps=4, batch_size=32)
+    stored_next_t = th.as_tensor(np.array(stored_next), dtype=th.float32)
+    for seen_next, seen_rewards in seen:
+        # Each target row is symlog of a stored next observation: undone, it is that observation
+        restored = th.sign(seen_next) * th.expm1(seen_next.abs())
+        nearest = stored_next_t[th.cdist(restored, stored_next_t).argmin(dim=1)]
+        th.testing.assert_close(restored, nearest, rtol=1e-4, atol=1e-4)
+        assert seen_next.abs().max() <= np.log1p(np.abs(stored_next).max()) + 1e-5
+        assert set(np.round(seen_rewards.flatten().numpy(), 3)) <= set(np.round(np.array(stored_rewards, dtype=np.float32), 3))
+    monkeypatch.undo()
+    model.replay_buffer.reset()
+    assert_future_loss_trains_the_head(model, factor=0.5 if future_action else 0.7)
+
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=model.get_env())
+    assert loaded.policy.future_symlog and loaded.policy.future_norm is None
+    assert not make_model(counting_env_fn, policy_kwargs=settings).policy.future_symlog
+
+
 def test_future_target_norm_holds_the_statistics_of_every_batch():
     rng = np.random.default_rng(0)
     # Scales as far apart as a joint angle, a joint velocity and a reward

@@ -216,6 +216,12 @@ class ImageObsEnv(gym.Env):
             "no 'future': add it or leave normalize_future",
         ),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"views": VIEWS[1:], "history_symlog": True}}, "have no 'history'"),
+        (
+            lambda: "Pendulum-v1",
+            {"policy_kwargs": {"views": VIEWS[:2], "future_symlog": True}},
+            "no 'future': add it or leave future_symlog",
+        ),
+        (lambda: "Pendulum-v1", {"policy_kwargs": {"future_symlog": True, "normalize_future": True}}, "pick one"),
         (lambda: "Pendulum-v1", {"policy_kwargs": {"history_length": 3}}, "set it once"),
         (lambda: "Pendulum-v1", {"exploration_noise": -0.1}, "exploration_noise must be non-negative"),
         (lambda: "Pendulum-v1", {"target_policy_noise": -0.2}, "target_policy_noise must be non-negative"),

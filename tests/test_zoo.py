@@ -194,8 +194,8 @@ def test_sampler_builds_mvrl():
     assert hyperparams_opt.HYPERPARAMS_SAMPLER["mvrl"] is sample_mvrl_params
     assert hyperparams_opt.HYPERPARAMS_CONVERTER["mvrl"] is convert_mvrl_params
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    future_heads, clustering, symlog = [], [], []
-    for _ in range(10):
+    future_heads, clustering, symlog, targets = [], [], [], []
+    for _ in range(20):
         trial = study.ask()
         params = sample_mvrl_params(trial, 1, 1, {})
         # --trial-id converts the stored params back into the same keyword arguments
@@ -212,12 +212,14 @@ def test_sampler_builds_mvrl():
             assert model.policy.future_action == trial.params["future_action"]
             assert model.policy.future_features == trial.params["future_features"]
             assert model.policy.future_trains_present == trial.params["future_trains_present"]
-            assert model.policy.normalize_future == trial.params["normalize_future"]
-            assert (model.policy.future_norm is not None) == trial.params["normalize_future"]
+            targets.append(trial.params["future_targets"])
+            assert model.policy.normalize_future == (trial.params["future_targets"] == "standardised")
+            assert (model.policy.future_norm is not None) == model.policy.normalize_future
+            assert model.policy.future_symlog == (trial.params["future_targets"] == "symlog")
         else:
             # The head's settings are not sampled for a policy without it
             assert model.policy.views == ("history", "present")
-            head_settings = {"future_coef", "future_action", "future_features", "future_trains_present", "normalize_future"}
+            head_settings = {"future_coef", "future_action", "future_features", "future_trains_present", "future_targets"}
             assert not head_settings & set(trial.params)
         clustering.append(trial.params["clustering"])
         if trial.params["clustering"]:
@@ -227,6 +229,7 @@ def test_sampler_builds_mvrl():
             # Off, as by default: no ratio sampled
             assert model.cluster_sample_ratio == 0.0 and "cluster_sample_ratio" not in trial.params
     assert set(future_heads) == set(clustering) == set(symlog) == {False, True}
+    assert set(targets) == {"raw", "standardised", "symlog"}
 
 
 def test_register_is_idempotent():

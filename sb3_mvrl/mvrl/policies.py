@@ -513,6 +513,9 @@ class MultiViewPolicy(BasePolicy):
         so that large observations (joint velocities) do not saturate its gates
     :param normalize_future: the future head predicts its targets standardised by their running mean and
         variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
+    :param future_symlog: the future head predicts ``symlog`` of the next observation (the reward as it is):
+        large targets (joint velocities) are compressed, so that they do not dominate the loss, and small ones
+        are nearly unchanged, so that, unlike ``normalize_future``, a barely moving dimension is not amplified
     :param share_features_extractor: whether the actor reads the critic's encoder (see above)
     :param n_critics: number of Q-networks
     :param optimizer_class: the optimizer to use
@@ -545,6 +548,7 @@ class MultiViewPolicy(BasePolicy):
         history_gain: float = 1.0,
         history_symlog: bool = False,
         normalize_future: bool = False,
+        future_symlog: bool = False,
         share_features_extractor: bool = True,
         n_critics: int = 2,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -586,6 +590,7 @@ class MultiViewPolicy(BasePolicy):
         self.history_gain = history_gain
         self.history_symlog = history_symlog
         self.normalize_future = normalize_future
+        self.future_symlog = future_symlog
         self.share_features_extractor = share_features_extractor
         self.n_critics = n_critics
         self.action_dim = int(np.prod(action_space.shape))
@@ -608,6 +613,13 @@ class MultiViewPolicy(BasePolicy):
                 f"normalize_future standardises the future head's targets, but views {views} have no 'future': "
                 "add it or leave normalize_future at False."
             )
+        if future_symlog and "future" not in self.views:
+            raise ValueError(
+                f"future_symlog transforms the future head's targets, but views {views} have no 'future': "
+                "add it or leave future_symlog at False."
+            )
+        if future_symlog and normalize_future:
+            raise ValueError("normalize_future and future_symlog are two choices of the future head's targets: pick one.")
         obs_dim = int(np.prod(observation_space.shape))
         self.future_norm = FutureTargetNorm(obs_dim + 1) if normalize_future else None
         self._build(lr_schedule, actor_arch, critic_arch)
@@ -683,6 +695,7 @@ class MultiViewPolicy(BasePolicy):
                 history_gain=self.history_gain,
                 history_symlog=self.history_symlog,
                 normalize_future=self.normalize_future,
+                future_symlog=self.future_symlog,
                 share_features_extractor=self.share_features_extractor,
                 n_critics=self.n_critics,
                 optimizer_class=self.optimizer_class,
@@ -697,14 +710,17 @@ class MultiViewPolicy(BasePolicy):
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         The future head's targets. With ``normalize_future`` they are standardised by the running statistics,
-        into which ``train()`` first merges each training batch (``update=True``); without it they are returned
-        as they are, at no cost to the training step.
+        into which ``train()`` first merges each training batch (``update=True``); with ``future_symlog`` the
+        next observation goes through ``symlog``; otherwise they are returned as they are, at no cost to the
+        training step.
 
         :param next_observations: (batch, obs_dim)
         :param rewards: (batch, 1)
         :param update: merge the batch into the statistics first
         :return: the next observation's targets (batch, obs_dim) and the reward's (batch, 1)
         """
+        if self.future_symlog:
+            return symlog(next_observations), rewards
         if self.future_norm is None:
             return next_observations, rewards
         targets = th.cat([next_observations.flatten(1), rewards], dim=1)

@@ -11,6 +11,9 @@ from sb3_mvrl.mvrl.policies import VIEWS
 
 # Names of the RL Zoo's off-policy net sizes (small [64, 64], medium [256, 256], big [400, 300])
 NET_ARCH_NAMES = ["small", "medium", "big"]
+# The future head's targets: as they are, standardised per dimension (normalize_future), symlog of the next
+# observation (future_symlog)
+FUTURE_TARGETS = ("raw", "standardised", "symlog")
 
 
 def worker_name() -> str:
@@ -38,9 +41,13 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         "future_action",
         "future_features",
         "future_trains_present",
-        "normalize_future",
     )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
+    if "future_targets" in hyperparams:
+        # One choice of the head's targets: as they are, standardised, or the next observation through symlog
+        future_targets = hyperparams.pop("future_targets")
+        history_kwargs["normalize_future"] = future_targets == "standardised"
+        history_kwargs["future_symlog"] = future_targets == "symlog"
     # Clustering on is the sampled cluster_sample_ratio; off leaves MVRL's default (0)
     hyperparams.pop("clustering", None)
     if "future_head" in hyperparams:
@@ -87,12 +94,12 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     if sampled["future_head"]:
         # Weight of its auxiliary loss, whether it sits in the critic and sees the action, whether its
         # prediction is an input of the heads or an auxiliary loss only, whether its loss trains the present MLP,
-        # and whether its targets are standardised
+        # and its targets
         sampled["future_coef"] = trial.suggest_float("future_coef", 0.01, 10.0, log=True)
         sampled["future_action"] = trial.suggest_categorical("future_action", [False, True])
         sampled["future_features"] = trial.suggest_categorical("future_features", [False, True])
         sampled["future_trains_present"] = trial.suggest_categorical("future_trains_present", [False, True])
-        sampled["normalize_future"] = trial.suggest_categorical("normalize_future", [False, True])
+        sampled["future_targets"] = trial.suggest_categorical("future_targets", list(FUTURE_TARGETS))
     # Clustering off (the default) or on, with the share of cluster-balanced samples around the paper's 0.15
     if trial.suggest_categorical("clustering", [False, True]):
         sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.05, 0.5, log=True)
