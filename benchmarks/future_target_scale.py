@@ -1,6 +1,7 @@
 """
 Scale of the future head's targets (next observation, reward) per task: the variance of each dimension, and the
-mean squared target, which sets the size of the head's loss when the targets are not standardised. Also the share
+mean squared target, which sets the size of the head's loss when the targets are not standardised, and the same
+for the next observation through symlog (``future_symlog``). Also the share
 of the history GRU's input pre-activations beyond ±2 (where its sigmoid and tanh gates saturate) at
 initialisation, on these observations read raw and through symlog (``history_symlog``).
 
@@ -94,13 +95,17 @@ def main() -> None:
             "observation_variance": [round(float(v), 4) for v in variance[:-1]],
             "reward_variance": round(float(variance[-1]), 4),
             "mean_squared_observation": round(float(np.square(rows[:, :-1]).mean()), 4),
+            "mean_squared_observation_symlog": round(float(symlog(th.as_tensor(rows[:, :-1])).square().mean()), 4),
+            "mean_squared_reward": round(float(np.square(rows[:, -1]).mean()), 4),
             "gru_saturated_raw": round(gru_saturation(env_id, rows[:, :-1], args.seed, through_symlog=False), 4),
             "gru_saturated_symlog": round(gru_saturation(env_id, rows[:, :-1], args.seed, through_symlog=True), 4),
             "machine": machine(),
         }
         print(
             f"{env_id} ({result['policy']}): observation variance {variance[:-1].min():.3g} to {variance[:-1].max():.3g}, "
-            f"mean squared observation {result['mean_squared_observation']:.3g}, reward variance {variance[-1]:.3g}, "
+            f"mean squared observation {result['mean_squared_observation']:.3g} "
+            f"({result['mean_squared_observation_symlog']:.3g} through symlog), "
+            f"mean squared reward {result['mean_squared_reward']:.3g}, reward variance {variance[-1]:.3g}, "
             f"GRU input pre-activations beyond ±2: {result['gru_saturated_raw']:.1%} raw, "
             f"{result['gru_saturated_symlog']:.1%} through symlog"
         )
