@@ -193,7 +193,7 @@ def tuning_jobs() -> list[Job]:
     """
     # cluster_freq 1e6 (1e5 on Pendulum) never clusters within the budget: clustering inactive, as published
     off = 1_000_000
-    SYMLOG_BOTH = {"history_symlog": True, "future_symlog": True}
+    symlog_both = {"history_symlog": True, "future_symlog": True}
     cheetah = {
         "cheetah_td3": None,
         "cheetah_v0": settings(PUBLISHED, cluster_freq=off),
@@ -215,7 +215,7 @@ def tuning_jobs() -> list[Job]:
         # The history GRU on symlog of the observations: the velocities saturate its gates otherwise
         "cheetah_symlog": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_symlog": True}),
         # And the future head's next-observation targets through symlog: the velocities dominate its loss otherwise
-        "cheetah_symlog_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs=SYMLOG_BOTH),
+        "cheetah_symlog_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs=symlog_both),
         # Standardised targets at a tenth of the weight: about the published loss's weight on HalfCheetahNoVel-v5,
         # whose raw targets have a mean square near 0.16 (benchmarks/results/future_target_scale.jsonl)
         "cheetah_norm_coef": settings(PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}),
@@ -246,7 +246,7 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_v0_cluster": settings(PUBLISHED, cluster_freq=MUJOCO_CLUSTER_FREQ),
         "novelcheetah_norm": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"normalize_future": True}),
         "novelcheetah_symlog": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_symlog": True}),
-        "novelcheetah_symlog_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs=SYMLOG_BOTH),
+        "novelcheetah_symlog_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs=symlog_both),
         "novelcheetah_norm_coef": settings(
             PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}
         ),

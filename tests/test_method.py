@@ -358,7 +358,8 @@ def test_history_symlog_transforms_only_the_history_input(counting_env_fn, tmp_p
 
 @pytest.mark.parametrize("future_action", [False, True])
 def test_future_symlog_compresses_only_the_next_observation(counting_env_fn, future_action, monkeypatch, tmp_path):
-    settings = {**SMALL_POLICY, "future_action": future_action}
+    # The actor's own encoder, so that its head's loss (without future_action) reads the targets too
+    settings = {**SMALL_POLICY, "future_action": future_action, "share_features_extractor": False}
     model = make_model(counting_env_fn, policy_kwargs={**settings, "future_symlog": True}, learning_rate=3e-3)
     next_observations, rewards = 50 * th.randn(64, 3), 20 * th.randn(64, 1)
     targets = model.policy.future_targets(next_observations, rewards, update=True)
@@ -381,6 +382,8 @@ def test_future_symlog_compresses_only_the_next_observation(counting_env_fn, fut
 
     monkeypatch.setattr("sb3_mvrl.mvrl.mvrl.future_loss", recording_loss)
     model.train(gradient_steps=4, batch_size=32)
+    # The critic's head at each step, and the actor's action-free head at each actor update (policy_delay=2)
+    assert len(seen) == 4 + (0 if future_action else 2)
     stored_next_t = th.as_tensor(np.array(stored_next), dtype=th.float32)
     for seen_next, seen_rewards in seen:
         # Each target row is symlog of a stored next observation: undone, it is that observation

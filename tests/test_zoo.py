@@ -200,6 +200,11 @@ def test_sampler_builds_mvrl():
         params = sample_mvrl_params(trial, 1, 1, {})
         # --trial-id converts the stored params back into the same keyword arguments
         assert convert_mvrl_params(trial.params) == params
+        if trial.params.get("future_targets") in ("raw", "standardised"):
+            # So does a trial stored before the targets became one categorical
+            old = {k: v for k, v in trial.params.items() if k != "future_targets"}
+            old["normalize_future"] = trial.params["future_targets"] == "standardised"
+            assert convert_mvrl_params(old) == params
         model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
         assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]

@@ -43,6 +43,9 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         "future_trains_present",
     )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
+    if "normalize_future" in hyperparams:
+        # A trial stored before the head's targets became one categorical
+        hyperparams["future_targets"] = "standardised" if hyperparams.pop("normalize_future") else "raw"
     if "future_targets" in hyperparams:
         # One choice of the head's targets: as they are, standardised, or the next observation through symlog
         future_targets = hyperparams.pop("future_targets")
