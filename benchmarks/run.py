@@ -15,6 +15,7 @@ machine's results folder.
 
     python benchmarks/run.py quick --jobs 2
     python benchmarks/run.py tuning --only 'pendulum_*' --dry-run
+    python benchmarks/run.py mujoco --only td3 oracle --envs 'HalfCheetah*' --seeds 1
     python benchmarks/run.py mujoco --backend ray --address HEAD_NODE:6379
 """
 
@@ -550,6 +551,7 @@ def main() -> None:
         "--only", nargs="+", default=[], help="run only jobs whose name (or algorithm) matches one of these shell patterns"
     )
     parser.add_argument("--seeds", nargs="+", type=int, default=[], help="run only these seeds")
+    parser.add_argument("--envs", nargs="+", default=[], help="run only jobs whose env id matches one of these shell patterns")
     parser.add_argument("--dry-run", action="store_true", help="list the jobs and what is done")
     parser.add_argument("--backend", choices=["local", "ray"], default="local")
     parser.add_argument("--address", default=None, help="address of a Ray cluster (ray backend; default: a local Ray)")
@@ -561,6 +563,7 @@ def main() -> None:
         for job in suite_jobs(args.suite)
         if (not args.only or any(fnmatch.fnmatchcase(job.name or job.algo, pattern) for pattern in args.only))
         and (not args.seeds or job.seed in args.seeds)
+        and (not args.envs or any(fnmatch.fnmatchcase(job.env, pattern) for pattern in args.envs))
     ]
     todo = [job for job in jobs if not (args.results / job.folder / "run.json").exists()]
     if args.dry_run:

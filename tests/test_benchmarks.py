@@ -79,6 +79,12 @@ def test_dry_run_lists_what_is_done(tmp_path: Path):
     assert "done  smoke/td3/Pendulum-v1_1" in output and "todo  smoke/mvrl/Pendulum-v1_1" in output
     assert "1 of 3 done" in output
 
+    # --only, --envs and --seeds together pick one job of a suite
+    command = [sys.executable, str(BENCHMARKS / "run.py"), "mujoco", "--dry-run", "--results", str(tmp_path)]
+    filters = ["--only", "td3", "--envs", "HalfCheetah*", "--seeds", "2"]
+    output = subprocess.run(command + filters, capture_output=True, text=True, check=True).stdout
+    assert output.splitlines() == ["todo  td3/HalfCheetahNoVel-v5_2  100000 steps  ", "0 of 1 done"]
+
 
 def test_ray_backend_runs_a_suite(tmp_path: Path):
     pytest.importorskip("ray")
