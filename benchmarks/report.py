@@ -108,6 +108,9 @@ def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> lis
     if reference not in scores:
         return []
     rng = np.random.RandomState(0)
+    # rliable's stratified bootstraps draw their indices from NumPy's global generator, not from random_state:
+    # seed it too, so that the same results files give the same page
+    np.random.seed(0)
     iqm, iqm_ci = rly.get_interval_estimates(
         scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000, random_state=rng
     )

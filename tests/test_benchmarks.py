@@ -144,6 +144,9 @@ def test_report_pages(tmp_path: Path):
     assert ablation.index("| mvrl | 1") < ablation.index("| mvrl_clustering | 1") < ablation.index("| mvrl_no_future |")
     assert "| mvrl_clustering | 1, 2, 3, 4, 5 | 200.0 ± 0.0 | 40.0 ± 0.0 | 2.0 | 0.20 |" in page
     assert "| td3 | 30.0 [" in page.split("P(MVRL > algorithm)")[1]
+    # The bootstrap intervals too are a function of the results files alone
+    np.random.seed(1)
+    assert report.benchmarks_page(results, docs) == page
     assert "- torch threads per run: 1" in page and "- commits: abc1234" in page
     assert (docs / "benchmarks_HalfCheetahNoVel-v5.png").stat().st_size > 1000
     assert not (docs / "benchmarks_HalfCheetah-v5.png").exists()
