@@ -261,7 +261,7 @@ def tuning_jobs() -> list[Job]:
             PUBLISHED, cluster_freq=off, policy_kwargs={"future_trains_present": False}
         ),
     }
-    # Clustering on and off at the published settings: the pair that decided the clustering default
+    # Variants whose rule (docs/design.md) reads seeds 102 and 103 of HalfCheetahNoVel-v5 too
     extra_seeds = {
         "novelcheetah_v0": (102, 103),
         "novelcheetah_v0_cluster": (102, 103),
