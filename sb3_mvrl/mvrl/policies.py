@@ -608,16 +608,12 @@ class MultiViewPolicy(BasePolicy):
             history_symlog=history_symlog,
             activation_fn=activation_fn,
         )
-        if normalize_future and "future" not in self.views:
-            raise ValueError(
-                f"normalize_future standardises the future head's targets, but views {views} have no 'future': "
-                "add it or leave normalize_future at False."
-            )
-        if future_symlog and "future" not in self.views:
-            raise ValueError(
-                f"future_symlog transforms the future head's targets, but views {views} have no 'future': "
-                "add it or leave future_symlog at False."
-            )
+        for name, on in (("normalize_future", normalize_future), ("future_symlog", future_symlog)):
+            if on and "future" not in self.views:
+                raise ValueError(
+                    f"{name} transforms the future head's targets, but views {views} have no 'future': "
+                    f"add it or leave {name} at False."
+                )
         if future_symlog and normalize_future:
             raise ValueError("normalize_future and future_symlog are two choices of the future head's targets: pick one.")
         obs_dim = int(np.prod(observation_space.shape))
