@@ -181,6 +181,8 @@ def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
 HISTORY_PRESENT = ("history", "present")
 # The RL Zoo's `normalize` setting: VecNormalize on the observations only
 NORM_OBS = {"norm_obs": True, "norm_reward": False}
+# Actor and critic heads at TD3's learning rate for HalfCheetah (td3.yml), the history encoder at the published one
+FAST_HEADS: dict[str, Any] = {"learning_rate": 1e-3, "history_learning_rate": 3e-4}
 # REGRET_FIX without the future head: the candidate default that the partially observed task turned down
 # (docs/design.md); clustering keeps its three views, which do not depend on the head
 NO_FUTURE = settings(REGRET_FIX, policy_kwargs={"views": HISTORY_PRESENT})
@@ -222,6 +224,8 @@ def tuning_jobs() -> list[Job]:
         # SB3's own answer to observations of unequal scale: VecNormalize on the observations (not the reward), which
         # the history windows and the present MLP then both read
         "cheetah_vecnorm": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS),
+        # And the heads at TD3's rate on this task (td3.yml), the history encoder keeping the rate it has in both tasks
+        "cheetah_vecnorm_fast_heads": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS, **FAST_HEADS),
         # Standardised targets at a tenth of the weight: about the published loss's weight on HalfCheetahNoVel-v5,
         # whose raw targets have a mean square near 0.16 (benchmarks/results/future_target_scale.jsonl)
         "cheetah_norm_coef": settings(PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}),
@@ -254,6 +258,7 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_symlog": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_symlog": True}),
         "novelcheetah_symlog_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs=symlog_both),
         "novelcheetah_vecnorm": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS),
+        "novelcheetah_vecnorm_fast_heads": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS, **FAST_HEADS),
         "novelcheetah_norm_coef": settings(
             PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}
         ),
@@ -268,6 +273,7 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_symlog": (102, 103),
         "novelcheetah_symlog_future": (102, 103),
         "novelcheetah_vecnorm": (102, 103),
+        "novelcheetah_vecnorm_fast_heads": (102, 103),
     }
     # The long runs first, so that two workers finish together
     jobs = [
