@@ -15,6 +15,8 @@ import optuna
 import pytest
 import yaml
 from stable_baselines3 import TD3
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL
 from sb3_mvrl.envs import BASE_ENV_IDS, POMDP_ENV_IDS
@@ -27,6 +29,8 @@ SUITE = {*POMDP_ENV_IDS, *BASE_ENV_IDS, "PendulumNoVel-v1"}
 ENV_ID = "PendulumNoPos-v1"
 TINY = ["--env-kwargs", "max_episode_steps:50", "--num-threads", "1", "-n", "150", "--eval-freq", "50", "--eval-episodes", "2"]
 TINY_PARAMS = ["learning_starts:100", "buffer_size:1000", "batch_size:32"]
+# The RL Zoo's `normalize` setting, VecNormalize on the observations only (docs/design.md measured it)
+NORM_OBS = "{'norm_obs': True, 'norm_reward': False}"
 POLICY_KWARGS = {
     "mvrl": ["history_length:4", "policy_kwargs:dict(net_arch=[32, 32], history_hidden_size=16)"],
     "td3_history": ["policy_kwargs:dict(net_arch=[32, 32])"],
@@ -113,6 +117,22 @@ def test_enjoy_runs_trained_agent(zoo_logs: Path):
     )
     # The 50-step episodes of training (env_kwargs in args.yml) are used again
     assert "2 Episodes" in output and "Mean episode length: 50.00" in output
+
+
+@pytest.mark.skipif(importlib.util.find_spec("requests") is None, reason="rl_zoo3.enjoy needs requests")
+def test_enjoy_uses_the_saved_observation_statistics(tmp_path: Path):
+    # `normalize` in the hyperparameters: the observation statistics are saved with the model and read back
+    log_folder = tmp_path / "logs"
+    command = train_command(["train.py"], "mvrl", 3, log_folder)
+    run(*command, f"normalize:{NORM_OBS}")
+    run_folder = log_folder / "mvrl" / f"{ENV_ID}_1"
+    statistics = VecNormalize.load(str(run_folder / ENV_ID / "vecnormalize.pkl"), make_vec_env(ENV_ID))
+    # The first reset's observation and those of 150 steps of one env; the reward is left alone
+    assert statistics.obs_rms.count == pytest.approx(151) and not statistics.norm_reward
+    output = run(
+        "enjoy.py", "--algo", "mvrl", "--env", ENV_ID, "-f", str(log_folder), "--exp-id", "1", "-n", "60", "--no-render"
+    )
+    assert "Loading running average" in output and "1 Episodes" in output
 
 
 def test_enjoy_loads_without_replay_buffer(zoo_logs: Path):
