@@ -181,7 +181,7 @@ def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
 HISTORY_PRESENT = ("history", "present")
 # The RL Zoo's `normalize` setting: VecNormalize on the observations only
 NORM_OBS = {"norm_obs": True, "norm_reward": False}
-# Actor and critic heads at TD3's learning rate for HalfCheetah (td3.yml), the history encoder at the published one
+# Everything but the history encoder (heads, present MLP, future head) at TD3's rate for HalfCheetah (td3.yml)
 FAST_HEADS: dict[str, Any] = {"learning_rate": 1e-3, "history_learning_rate": 3e-4}
 # REGRET_FIX without the future head: the candidate default that the partially observed task turned down
 # (docs/design.md); clustering keeps its three views, which do not depend on the head
