@@ -127,6 +127,7 @@ def test_enjoy_uses_the_saved_observation_statistics(tmp_path: Path):
     run(*command, f"normalize:{NORM_OBS}")
     run_folder = log_folder / "mvrl" / f"{ENV_ID}_1"
     statistics = VecNormalize.load(str(run_folder / ENV_ID / "vecnormalize.pkl"), make_vec_env(ENV_ID))
+    statistics.close()
     # The first reset's observation and those of 150 steps of one env; the reward is left alone
     assert statistics.obs_rms.count == pytest.approx(151) and not statistics.norm_reward
     output = run(
