@@ -150,7 +150,7 @@ def plot_task(env: str, runs_by_name: dict[str, list[Run]], path: Path) -> None:
         returns = np.stack([run.returns[:length] for run in runs])
         steps = runs[0].timesteps[:length]
         mean, std = returns.mean(axis=0), returns.std(axis=0)
-        (line,) = axis.plot(steps, mean, label=f"{name} ({len(runs)} seeds)")
+        (line,) = axis.plot(steps, mean, label=f"{name} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")
         axis.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
     axis.set(title=env, xlabel="environment steps", ylabel="evaluation return")
     axis.legend(fontsize="small")
