@@ -240,6 +240,11 @@ def test_load_replay_buffer_checks_before_installing(tmp_path, counting_env_fn):
     assert longer.replay_buffer is installed
     other.load_replay_buffer(tmp_path / "good.pkl")
     assert other.replay_buffer.pos == 10
+    # By default the episodes the buffer was saved in the middle of end there: the next transitions start new windows
+    assert model.replay_buffer._current_episode_steps.any()
+    assert not other.replay_buffer._current_episode_steps.any()
+    other.load_replay_buffer(tmp_path / "good.pkl", truncate_last_traj=False)
+    np.testing.assert_array_equal(other.replay_buffer._current_episode_steps, model.replay_buffer._current_episode_steps)
 
 
 @pytest.mark.parametrize("restart", [False, True])
@@ -259,7 +264,8 @@ def test_save_load_and_train_on_keeps_windows_and_schedule(tmp_path, counting_en
     else:
         # The same envs, whose episodes go on (force_reset=False)
         loaded = MVRL.load(tmp_path / "model", env=env, force_reset=False)
-    loaded.load_replay_buffer(tmp_path / "buffer")
+    # Going on with the very envs the buffer ends with: its episodes are not cut (on a reset, _setup_learn cuts them)
+    loaded.load_replay_buffer(tmp_path / "buffer", truncate_last_traj=restart)
     np.testing.assert_array_equal(loaded.replay_buffer.labels, model.replay_buffer.labels)
     loaded.learn(60, reset_num_timesteps=False)
     # The schedule goes on: one more clustering, at step 150

@@ -68,6 +68,35 @@ def test_plain_load_recreates_an_env_given_by_id(tmp_path):
     # Built on an env object: nothing is guessed, as in SB3
     MVRL("MlpMultiViewPolicy", gym.make("Pendulum-v1"), **SMALL).save(tmp_path / "by_object")
     assert MVRL.load(tmp_path / "by_object").get_env() is None
+    # Re-saved, the loaded model still knows its id
+    loaded.save(tmp_path / "again")
+    assert MVRL.load(tmp_path / "again").get_env() is not None
+
+
+def test_plain_load_does_not_bring_back_the_id_env_once_another_env_was_set(tmp_path):
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", **SMALL)
+    model.set_env(VecNormalize(make_vec_env("Pendulum-v1", n_envs=1)))
+    model.save(tmp_path / "set_env")
+    assert MVRL.load(tmp_path / "set_env").get_env() is None
+    # The same for a model loaded onto an env passed to load
+    MVRL("MlpMultiViewPolicy", "Pendulum-v1", **SMALL).save(tmp_path / "by_id")
+    MVRL.load(tmp_path / "by_id", env=make_vec_env("Pendulum-v1", n_envs=1)).save(tmp_path / "loaded_on_env")
+    assert MVRL.load(tmp_path / "loaded_on_env").get_env() is None
+
+
+def test_plain_load_warns_and_loads_without_env_when_the_id_cannot_be_made(tmp_path):
+    gym.register("PendulumGone-v1", entry_point="gymnasium.envs.classic_control:PendulumEnv", max_episode_steps=200)
+    try:
+        model = MVRL("MlpMultiViewPolicy", "PendulumGone-v1", **SMALL)
+        model.save(tmp_path / "model")
+    finally:
+        del gym.registry["PendulumGone-v1"]
+    with pytest.warns(UserWarning, match="'PendulumGone-v1', which cannot be made here"):
+        loaded = MVRL.load(tmp_path / "model")
+    assert loaded.get_env() is None
+    # It still acts as the saved model does
+    obs = np.zeros((1, 3), dtype=np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
 def test_predict_state_is_the_history_window():
@@ -294,6 +323,24 @@ def test_load_with_a_history_length_that_contradicts_the_saved_model_raises(tmp_
         MVRL.load(tmp_path / "model", replay_buffer_kwargs={"history_length": 5, "cluster_sample_ratio": 0.15})
     # The saved value itself is accepted
     assert MVRL.load(tmp_path / "model", history_length=3).replay_buffer.history_length == 3
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"policy_delay": 0}, "policy_delay must be at least 1"),
+        ({"exploration_noise": -0.1}, "exploration_noise must be non-negative"),
+        ({"cluster_freq": 0}, "cluster_freq must be positive"),
+        ({"cluster_sample_ratio": 1.5}, "cluster_sample_ratio must be in"),
+        ({"history_learning_rate": 0.0}, "history_learning_rate must be positive"),
+        ({"clustering_kwargs": {"n_init": 0}}, "n_init"),
+    ],
+)
+def test_load_checks_the_values_it_is_given(tmp_path, kwargs, match):
+    # load(**kwargs) sets attributes directly, past the constructor: the same checks must still run, at load
+    MVRL("MlpMultiViewPolicy", "Pendulum-v1", **SMALL).save(tmp_path / "model")
+    with pytest.raises(ValueError, match=match):
+        MVRL.load(tmp_path / "model", **kwargs)
 
 
 def test_load_applies_the_exploration_noise(tmp_path):

@@ -7,6 +7,7 @@ import warnings
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
+import gymnasium as gym
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
@@ -148,8 +149,6 @@ class MVRL(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        if history_length < 1:
-            raise ValueError(f"history_length must be at least 1, got {history_length}.")
         if optimize_memory_usage:
             raise ValueError(
                 "MVRL does not support optimize_memory_usage=True (its replay buffer stores each transition once, "
@@ -162,31 +161,6 @@ class MVRL(OffPolicyAlgorithm):
                 f"MVRL needs a replay buffer that rebuilds history windows, got {replay_buffer_class}. "
                 "Pass replay_buffer_class=None or a subclass of sb3_mvrl.MultiViewReplayBuffer."
             )
-        if not 0.0 <= cluster_sample_ratio <= 1.0:
-            raise ValueError(f"cluster_sample_ratio must be in [0, 1] (0 turns clustering off), got {cluster_sample_ratio}.")
-        if n_clusters < 1 or cluster_freq < 1:
-            raise ValueError(f"n_clusters and cluster_freq must be positive, got {n_clusters} and {cluster_freq}.")
-        if n_clusters > MAX_CLUSTERS:
-            raise ValueError(
-                f"n_clusters={n_clusters} exceeds {MAX_CLUSTERS}, the most that the replay buffer's "
-                f"{np.dtype(LABEL_DTYPE).name} cluster labels hold: pass n_clusters <= {MAX_CLUSTERS}."
-            )
-        for name, value in (
-            ("exploration_noise", exploration_noise),
-            ("target_policy_noise", target_policy_noise),
-            ("target_noise_clip", target_noise_clip),
-            ("future_coef", future_coef),
-        ):
-            if value < 0:
-                raise ValueError(f"{name} must be non-negative (0 turns it off), got {value}: pass {name}>=0.")
-        if policy_delay < 1:
-            raise ValueError(f"policy_delay must be at least 1, got {policy_delay}.")
-        if isinstance(history_learning_rate, (int, float)) and history_learning_rate <= 0:
-            raise ValueError(
-                f"history_learning_rate must be positive, got {history_learning_rate}: pass None to use learning_rate."
-            )
-        # Bad clustering settings fail now rather than at the first clustering, cluster_freq steps into training
-        MultiViewKMeans(n_clusters=n_clusters, **(clustering_kwargs or {})).check_params()
         # Clustering is off by default: settings that only act on clustering would be silently ignored
         clustering_only = (("batch_size_growth", batch_size_growth), ("clustering_kwargs", clustering_kwargs))
         ignored = [name for name, given in clustering_only if given]
@@ -259,7 +233,39 @@ class MVRL(OffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    def _check_params(self) -> None:
+        """
+        Check the values that ``__init__`` and ``load(**kwargs)`` set, before anything is built from them, so that a
+        bad value fails at once rather than at the first update or clustering.
+        """
+        if self.history_length < 1:
+            raise ValueError(f"history_length must be at least 1, got {self.history_length}.")
+        if not 0.0 <= self.cluster_sample_ratio <= 1.0:
+            raise ValueError(
+                f"cluster_sample_ratio must be in [0, 1] (0 turns clustering off), got {self.cluster_sample_ratio}."
+            )
+        if self.n_clusters < 1 or self.cluster_freq < 1:
+            raise ValueError(f"n_clusters and cluster_freq must be positive, got {self.n_clusters} and {self.cluster_freq}.")
+        if self.n_clusters > MAX_CLUSTERS:
+            raise ValueError(
+                f"n_clusters={self.n_clusters} exceeds {MAX_CLUSTERS}, the most that the replay buffer's "
+                f"{np.dtype(LABEL_DTYPE).name} cluster labels hold: pass n_clusters <= {MAX_CLUSTERS}."
+            )
+        for name in ("exploration_noise", "target_policy_noise", "target_noise_clip", "future_coef"):
+            value = getattr(self, name)
+            if value < 0:
+                raise ValueError(f"{name} must be non-negative (0 turns it off), got {value}: pass {name}>=0.")
+        if self.policy_delay < 1:
+            raise ValueError(f"policy_delay must be at least 1, got {self.policy_delay}.")
+        if isinstance(self.history_learning_rate, (int, float)) and self.history_learning_rate <= 0:
+            raise ValueError(
+                f"history_learning_rate must be positive, got {self.history_learning_rate}: pass None to use learning_rate."
+            )
+        # Bad clustering settings fail now rather than at the first clustering, cluster_freq steps into training
+        MultiViewKMeans(n_clusters=self.n_clusters, **self.clustering_kwargs).check_params()
+
     def _setup_model(self) -> None:
+        self._check_params()
         check_spaces(self.observation_space, self.action_space)
         # Equal at construction; MVRL.load(path, history_length=k) would otherwise build the saved policy and
         # buffer while the model says k
@@ -363,7 +369,9 @@ class MVRL(OffPolicyAlgorithm):
         and leaves the model as it was.
 
         :param path: path of the pickled replay buffer
-        :param truncate_last_traj: only used by ``HerReplayBuffer``
+        :param truncate_last_traj: end the episodes the buffer was saved in the middle of, so that the next transitions
+            start new history windows instead of reaching back into steps of the saved run that the envs now running
+            did not take. Pass False only to go on with the very envs whose steps the buffer ends with.
         """
         buffer = load_from_pkl(path, self.verbose)
         if not isinstance(buffer, MultiViewReplayBuffer):
@@ -386,6 +394,8 @@ class MVRL(OffPolicyAlgorithm):
         buffer.device = self.device
         # Sampling follows the model's setting, not the one the buffer was saved with
         buffer.cluster_sample_ratio = self.cluster_sample_ratio
+        if truncate_last_traj:
+            buffer.start_new_episodes()
         self.replay_buffer = buffer
 
     def _on_step(self) -> None:
@@ -611,9 +621,10 @@ class MVRL(OffPolicyAlgorithm):
         """
         Load the model from a zip-file, as every SB3 algorithm does.
 
-        One addition: a model that was created from an env id (``MVRL(policy, "Pendulum-v1")``) and is loaded
-        without ``env`` gets a new env of that id, so that ``model.get_env()`` works right away. A model built
-        on an env object (wrappers, VecNormalize, ...) needs that env passed, as in SB3.
+        One addition: a model that was created from an env id (``MVRL(policy, "Pendulum-v1")``), has not been given
+        another env since (``set_env``) and is loaded without ``env`` gets a new env of that id, so that
+        ``model.get_env()`` works right away; if that id cannot be made here, it loads without an env and warns. A
+        model built on an env object (wrappers, VecNormalize, ...) needs that env passed, as in SB3.
 
         :param path: path to the file (or a file-like) where to load the agent from
         :param env: the new environment to run the loaded model on
@@ -638,9 +649,35 @@ class MVRL(OffPolicyAlgorithm):
             force_reset=force_reset,
             **kwargs,
         )
-        if env is None and model.env_id is not None:
-            model.set_env(maybe_make_env(model.env_id, model.verbose))
+        if env is not None:
+            # The model now runs on the env passed here: a later plain load must not bring back the saved id's env
+            model.env_id = None
+        elif model.env_id is not None:
+            env_id = model.env_id
+            try:
+                new_env = maybe_make_env(env_id, model.verbose)
+            except (gym.error.Error, ImportError) as error:
+                # As SB3 does without a saved env: the model still predicts, and learn() asks for an env
+                warnings.warn(
+                    f"The model was created from env id {env_id!r}, which cannot be made here ({error}): it is loaded "
+                    "without an env. Pass env=... to MVRL.load to train it or to call get_env().",
+                    stacklevel=2,
+                )
+            else:
+                model.set_env(new_env, force_reset=force_reset)
+                model.env_id = env_id
         return model
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """
+        Set the env to train on, as in SB3. The model then no longer runs on the env made from its env id, so a plain
+        ``MVRL.load(path)`` of what it saves next loads without an env, as SB3 does, instead of re-creating that env.
+
+        :param env: The environment for learning a policy
+        :param force_reset: Force call to ``reset()`` before training
+        """
+        super().set_env(env, force_reset=force_reset)
+        self.env_id = None
 
     def _excluded_save_params(self) -> list[str]:
         aliases = ["actor", "critic", "actor_target", "critic_target", "_online_parameters", "_target_parameters"]
