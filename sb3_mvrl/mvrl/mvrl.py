@@ -6,8 +6,8 @@ import time
 import warnings
 from typing import Any, ClassVar, TypeVar
 
-import numpy as np
 import gymnasium as gym
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
