@@ -7,7 +7,9 @@ Each finished job leaves its ``evaluations.npz``, ``config.yml`` and a ``run.jso
 wall time, final and last-5 returns, and for MVRL how many times it clustered) in
 ``benchmarks/results/<algo>/<env_id>_<seed>/`` (a suite with variants, such as ``tuning``, in
 ``benchmarks/results/<suite>/<variant>/<env_id>_<seed>/``). A job whose ``run.json`` exists is skipped, so a suite
-can be run over several sittings; ``--dry-run`` lists the jobs and what is done.
+can be run over several sittings; ``--dry-run`` lists the jobs and what is done. A ``run.json`` that recorded other
+steps or settings than the job's today is listed as ``differs`` and kept, not rerun, unless ``--rerun-differing``.
+A job being run holds a ``.running`` file in its results folder, so that two sittings never run the same job.
 
 Jobs run as local subprocesses, ``--jobs`` at a time, or with ``--backend ray`` as Ray tasks of one CPU each,
 on a local Ray instance or on the cluster at ``--address``; either way the results come back to this
@@ -21,9 +23,12 @@ machine's results folder.
 
 import argparse
 import ast
+import contextlib
 import fnmatch
 import json
+import os
 import shutil
+import socket
 import subprocess
 import sys
 import time
@@ -467,6 +472,79 @@ def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) ->
     return JobResult(job, record, files)
 
 
+RUNNING = ".running"
+
+
+def status(job: Job, results: Path) -> str:
+    """
+    :param job: the job
+    :param results: the results root
+    :return: ``todo``; ``done``; or ``differs`` when its ``run.json`` recorded other steps or settings than the job's
+    """
+    run_file = results / job.folder / "run.json"
+    if not run_file.exists():
+        return "todo"
+    record = json.loads(run_file.read_text())
+    # Compared as JSON, the form the record was written in (tuples become lists)
+    same = record["steps"] == job.steps and record["hyperparams"] == json.loads(json.dumps(job.hyperparams))
+    return "done" if same else "differs"
+
+
+def _holder_alive(lock: Path) -> bool:
+    """Whether the process that wrote ``lock`` still runs (assumed so when that cannot be told from here)."""
+    try:
+        host, pid = lock.read_text().split()
+    except (OSError, ValueError):
+        # Gone, or being written this instant
+        return lock.exists()
+    if host != socket.gethostname():
+        return True
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def claim(job: Job, results: Path) -> bool:
+    """
+    Take a job for this process, by creating its ``.running`` file; a file left by a process that has ended on this
+    machine is taken over.
+
+    :param job: the job
+    :param results: the results root
+    :return: False when another live process holds the job
+    """
+    out = results / job.folder
+    out.mkdir(parents=True, exist_ok=True)
+    lock = out / RUNNING
+    for _ in range(2):
+        try:
+            descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            if _holder_alive(lock):
+                return False
+            lock.unlink(missing_ok=True)
+            continue
+        with os.fdopen(descriptor, "w") as file:
+            file.write(f"{socket.gethostname()} {os.getpid()}\n")
+        return True
+    return False
+
+
+def release(job: Job, results: Path) -> None:
+    """Give a claimed job back; the folders that its claim made and that stay empty (the job failed) go too."""
+    out = results / job.folder
+    (out / RUNNING).unlink(missing_ok=True)
+    # rmdir stops at the first folder that holds something
+    with contextlib.suppress(OSError):
+        while out != results:
+            out.rmdir()
+            out = out.parent
+
+
 def write_result(result: JobResult, results: Path) -> None:
     """
     Write a job's results folder; ``run.json`` last, since it marks the job done.
@@ -498,12 +576,18 @@ def run_local(jobs: list[Job], results: Path, logs: Path, n_jobs: int, threads: 
     """
 
     def run_one(job: Job) -> bool:
+        if not claim(job, results):
+            print(f"{job.folder}: another run.py is running it, skipped", flush=True)
+            return True
         try:
             result = run_job(job, logs, threads)
-        except RuntimeError as error:
-            print(f"{job.folder}: {error}", flush=True)
+            write_result(result, results)
+        except Exception as error:
+            # Any failure of one job is reported and counted; the other jobs go on
+            print(f"{job.folder}: {error!r}", flush=True)
             return False
-        write_result(result, results)
+        finally:
+            release(job, results)
         report(result)
         return True
 
@@ -533,25 +617,36 @@ def run_ray(jobs: list[Job], results: Path, logs: Path, threads: int, address: s
             address=address,
             runtime_env={"working_dir": str(ROOT), "excludes": excludes, "env_vars": {"PYTHONPATH": "benchmarks"}},
         )
+    claimed = [job for job in jobs if claim(job, results)]
+    for job in [job for job in jobs if job not in claimed]:
+        print(f"{job.folder}: another run.py is running it, skipped", flush=True)
+    # Workers on a cluster have the checkout without its .git: the commit is this one's
+    driver_commit = commit(ROOT)
     try:
         # On a cluster, workers run the checkout that Ray unpacked in their working directory
         task = ray.remote(num_cpus=1)(run_job)
         root = None if address is None else Path(".")
-        pending = {task.remote(job, logs, threads, root): job for job in jobs}
+        pending = {task.remote(job, logs, threads, root): job for job in claimed}
         failed = 0
         while pending:
             (done,), _ = ray.wait(list(pending), num_returns=1)
             job = pending.pop(done)
             try:
                 result = ray.get(done)
-            except ray.exceptions.RayTaskError as error:
-                print(f"{job.folder}: {error}", flush=True)
+                result.record["commit"] = driver_commit
+                write_result(result, results)
+            except Exception as error:
+                print(f"{job.folder}: {error!r}", flush=True)
                 failed += 1
                 continue
-            write_result(result, results)
+            finally:
+                release(job, results)
             report(result)
         return failed
     finally:
+        # The jobs that did not come back (an interrupt, a lost cluster) are given back too
+        for job in claimed:
+            release(job, results)
         ray.shutdown()
 
 
@@ -566,6 +661,9 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[], help="run only these seeds")
     parser.add_argument("--envs", nargs="+", default=[], help="run only jobs whose env id matches one of these shell patterns")
     parser.add_argument("--dry-run", action="store_true", help="list the jobs and what is done")
+    parser.add_argument(
+        "--rerun-differing", action="store_true", help="run again the jobs whose run.json recorded other steps or settings"
+    )
     parser.add_argument("--backend", choices=["local", "ray"], default="local")
     parser.add_argument("--address", default=None, help="address of a Ray cluster (ray backend; default: a local Ray)")
     parser.add_argument("--results", type=Path, default=RESULTS)
@@ -578,12 +676,21 @@ def main() -> None:
         and (not args.seeds or job.seed in args.seeds)
         and (not args.envs or any(fnmatch.fnmatchcase(job.env, pattern) for pattern in args.envs))
     ]
-    todo = [job for job in jobs if not (args.results / job.folder / "run.json").exists()]
+    statuses = {job: status(job, args.results) for job in jobs}
+    rerun = {"todo", "differs"} if args.rerun_differing else {"todo"}
+    todo = [job for job in jobs if statuses[job] in rerun]
     if args.dry_run:
         for job in jobs:
-            print(f"{'todo' if job in todo else 'done'}  {job.folder}  {job.steps} steps  {job.hyperparams or ''}")
-        print(f"{len(jobs) - len(todo)} of {len(jobs)} done")
+            print(f"{statuses[job]}  {job.folder}  {job.steps} steps  {job.hyperparams or ''}")
+        print(f"{list(statuses.values()).count('done')} of {len(jobs)} done")
         return
+    differing = [job for job in jobs if statuses[job] == "differs" and job not in todo]
+    if differing:
+        print(
+            f"{len(differing)} jobs have a run.json with other steps or settings than today's (see --dry-run): kept, "
+            "not rerun; pass --rerun-differing to run them again",
+            flush=True,
+        )
     if args.backend == "ray":
         failed = run_ray(todo, args.results, args.logs, args.threads, args.address, args.jobs)
     else:

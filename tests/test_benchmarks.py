@@ -67,23 +67,53 @@ def test_suites():
 
 
 def test_dry_run_lists_what_is_done(tmp_path: Path):
-    done = tmp_path / "smoke" / "td3" / "Pendulum-v1_1"
-    done.mkdir(parents=True)
-    (done / "run.json").write_text("{}")
+    td3, mvrl, _ = run.suite_jobs("smoke")
+    for job, steps in ((td3, td3.steps), (mvrl, 2 * mvrl.steps)):
+        (tmp_path / job.folder).mkdir(parents=True)
+        record = {"steps": steps, "hyperparams": job.hyperparams}
+        (tmp_path / job.folder / "run.json").write_text(json.dumps(record))
     output = subprocess.run(
         [sys.executable, str(BENCHMARKS / "run.py"), "smoke", "--dry-run", "--results", str(tmp_path)],
         capture_output=True,
         text=True,
         check=True,
     ).stdout
-    assert "done  smoke/td3/Pendulum-v1_1" in output and "todo  smoke/mvrl/Pendulum-v1_1" in output
-    assert "1 of 3 done" in output
+    # A record of other steps (or settings) than the job's today is not counted as done
+    assert "done  smoke/td3/Pendulum-v1_1" in output and "differs  smoke/mvrl/Pendulum-v1_1" in output
+    assert "todo  smoke/mvrl_clustering/Pendulum-v1_1" in output and "1 of 3 done" in output
 
     # --only, --envs and --seeds together pick one job of a suite
     command = [sys.executable, str(BENCHMARKS / "run.py"), "mujoco", "--dry-run", "--results", str(tmp_path)]
     filters = ["--only", "td3", "--envs", "HalfCheetah*", "--seeds", "2"]
     output = subprocess.run(command + filters, capture_output=True, text=True, check=True).stdout
     assert output.splitlines() == ["todo  td3/HalfCheetahNoVel-v5_2  100000 steps  ", "0 of 1 done"]
+
+
+def test_a_job_is_claimed_by_one_process_at_a_time(tmp_path: Path):
+    job = run.suite_jobs("smoke")[0]
+    assert run.claim(job, tmp_path)
+    # This process holds it: a second claim (another run.py on the same results) is refused, and run_local skips it
+    assert not run.claim(job, tmp_path)
+    assert run.run_local([job], tmp_path, tmp_path / "logs", n_jobs=1, threads=1) == 0
+    assert not (tmp_path / job.folder / "run.json").exists() and not (tmp_path / "logs").exists()
+    run.release(job, tmp_path)
+    assert not (tmp_path / job.folder).exists()
+    # A claim left by a process that has ended is taken over
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    (tmp_path / job.folder).mkdir(parents=True)
+    (tmp_path / job.folder / run.RUNNING).write_text(f"{run.socket.gethostname()} {ended.stdout.strip()}\n")
+    assert run.claim(job, tmp_path)
+    run.release(job, tmp_path)
+
+
+def test_run_local_counts_any_failure_and_gives_the_job_back(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    def broken(job: run.Job, logs: Path, threads: int = 1, root: Path | None = None) -> run.JobResult:
+        raise KeyError("_n_clusterings")
+
+    monkeypatch.setattr(run, "run_job", broken)
+    jobs = run.suite_jobs("smoke")
+    assert run.run_local(jobs, tmp_path, tmp_path / "logs", n_jobs=2, threads=1) == len(jobs)
+    assert not any(tmp_path.iterdir())
 
 
 def test_ray_backend_runs_a_suite(tmp_path: Path):
@@ -98,6 +128,8 @@ def test_ray_backend_runs_a_suite(tmp_path: Path):
         assert list(evaluations["timesteps"]) == [200, 400] and evaluations["results"].shape == (2, 10)
         assert record["final"] == pytest.approx(evaluations["results"][-1].mean())
         assert (record["algo"], record["seed"], record["steps"], record["threads"]) == (job.algo, 1, 400, 1)
+        # The commit is the driver's (a cluster's workers have no .git), and the job's claim is given back
+        assert record["commit"] == run.commit(run.ROOT) and not (folder / run.RUNNING).exists()
         # MVRL's record says how often it clustered: never by default, every 40 steps with clustering on
         assert record.get("n_clusterings") == {"td3": None, "mvrl": 0, "mvrl_clustering": 10}[job.name or job.algo]
         config = dict(yaml.load((folder / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
