@@ -78,18 +78,26 @@ def sort_names(names: list[str]) -> list[str]:
 def summary(runs: list[Run]) -> dict[str, float]:
     """
     :param runs: the seeds of one algorithm on one task
-    :return: mean and std across seeds of the final return, mean of the last-5 means, wall time per 1k steps
+    :return: mean and sample std (n - 1; NaN for one seed) across seeds of the final return and of the mean of the
+        last 5 evaluations, and the wall time per 1k steps
     """
     finals = np.array([run.returns[-1] for run in runs])
     last5 = np.array([run.returns[-5:].mean() for run in runs])
     seconds_per_1k = np.mean([1000 * run.record["seconds"] / run.record["steps"] for run in runs])
+    # The spread of a few seeds: numpy's default (n) would understate it by sqrt(n / (n - 1))
+    std = (lambda values: values.std(ddof=1)) if len(runs) > 1 else (lambda values: float("nan"))
     return {
         "final": finals.mean(),
-        "final_std": finals.std(),
+        "final_std": std(finals),
         "last5": last5.mean(),
-        "last5_std": last5.std(),
+        "last5_std": std(last5),
         "s_per_1k": seconds_per_1k,
     }
+
+
+def mean_std(mean: float, std: float) -> str:
+    """``mean ± std``, or the mean alone when there is no spread to give (one seed)."""
+    return f"{mean:.1f}" if np.isnan(std) else f"{mean:.1f} ± {std:.1f}"
 
 
 def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> list[str]:
@@ -176,7 +184,7 @@ def task_table(runs_by_name: dict[str, list[Run]], oracle: float | None) -> list
         seeds = ", ".join(str(run.record["seed"]) for run in runs)
         share = f"{row['final'] / oracle:.2f}" if oracle else ""
         lines.append(
-            f"| {name} | {seeds} | {row['final']:.1f} ± {row['final_std']:.1f} | {row['last5']:.1f} ± {row['last5_std']:.1f} "
+            f"| {name} | {seeds} | {mean_std(row['final'], row['final_std'])} | {mean_std(row['last5'], row['last5_std'])} "
             f"| {row['s_per_1k']:.1f} | {share} |"
         )
     return lines
@@ -218,10 +226,13 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         "Every run is `python train.py --algo ALGO --env ENV --seed SEED` with `hyperparams/ALGO.yml`, launched by",
         "`python benchmarks/run.py SUITE`, and evaluated by the RL Zoo: deterministic, every 5k steps, 10 episodes on a",
         "separate env. `oracle` is TD3 on the fully observed original of the task; a share is a final mean divided",
-        "by the oracle's. Each folder under `benchmarks/results/` holds a run's `evaluations.npz`, `config.yml` and",
+        "by the oracle's, each over its own seeds. A ± is the sample standard deviation across seeds (n - 1), none",
+        "for one seed. The mean of the last 5 evaluations counts those before learning starts too (at 30k steps, the",
+        "one at 10k). Each folder under `benchmarks/results/` holds a run's `evaluations.npz`, `config.yml` and",
         "`run.json` (commit, machine, threads, wall time); `python benchmarks/report.py benchmarks` rebuilds this section.",
         "`mvrl` is MVRL with its defaults, which do not cluster; `mvrl_clustering` turns the paper's clustering on",
-        "(`cluster_sample_ratio=0.15`, `cluster_freq` a tenth of the budget), the one setting it passes to `train.py`.",
+        "with the two settings it passes to `train.py`: `cluster_sample_ratio=0.15` and `cluster_freq` a tenth of",
+        "the budget.",
         "The wall time per 1k steps is each run's own, with the other jobs that `run.py --jobs` ran beside it on the",
         "same machine: compare it within a table, not as a timing of one algorithm alone.",
         "",
@@ -265,19 +276,32 @@ def tuning_table(results: Path) -> str:
     """
     lines = []
     for (env, steps), named in sorted(by_task(load_runs(results / "tuning")).items()):
+        # Variants ran on different numbers of seeds: they are ranked on the seeds they all have
+        common = sorted(set.intersection(*({run.record["seed"] for run in runs} for runs in named.values())))
+        common_final = {
+            name: float(np.mean([run.returns[-1] for run in runs if run.record["seed"] in common]))
+            for name, runs in named.items()
+        }
         lines += [
-            f"{env}, {steps:,} steps:",
+            f"{env}, {steps:,} steps, ranked by the final return over the seeds every variant has"
+            f" ({', '.join(map(str, common))}):",
             "",
-            "| variant | settings passed | commit | final return per seed | final, mean | mean of the last 5 evaluations |",
-            "|---|---|---|---|---|---|",
+            "| variant | settings passed | commit | final return per seed | final, mean over those seeds | final, mean "
+            "| mean of the last 5 evaluations |",
+            "|---|---|---|---|---|---|---|",
         ]
-        for name in sorted(named, key=lambda name: -summary(named[name])["final"]):
+        for name in sorted(named, key=lambda name: -common_final[name]):
             runs = named[name]
             row = summary(runs)
-            settings = json.dumps(runs[0].record["hyperparams"]).replace("|", "/") or "{}"
+            # Records of one variant may name its settings differently (defaults made explicit later): all are shown
+            recorded = dict.fromkeys(json.dumps(run.record["hyperparams"]) for run in runs)
+            settings = " or ".join(f"`{text}`" for text in recorded).replace("|", "/")
             per_seed = ", ".join(f"{run.record['seed']}: {run.returns[-1]:.0f}" for run in runs)
             commits = ", ".join(sorted({run.record["commit"] for run in runs}))
-            lines.append(f"| {name} | `{settings}` | {commits} | {per_seed} | {row['final']:.0f} | {row['last5']:.0f} |")
+            lines.append(
+                f"| {name} | {settings} | {commits} | {per_seed} | {common_final[name]:.0f} | {row['final']:.0f} "
+                f"| {row['last5']:.0f} |"
+            )
         lines.append("")
     return "\n".join(lines)
 

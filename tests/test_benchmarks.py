@@ -163,19 +163,26 @@ def test_report_pages(tmp_path: Path):
         fake_run(results, "mvrl", "HalfCheetah-v5", seed, [0.0] * 5 + [900.0])
         fake_run(results, "mvrl_clustering", "HalfCheetahNoVel-v5", seed, [0.0] * 5 + [200.0])
         fake_run(results, "ablation/mvrl_no_future", "HalfCheetahNoVel-v5", seed, [50.0] * 6, name="mvrl_no_future")
+    fake_run(results, "sac", "HalfCheetahNoVel-v5", 1, [0.0] * 5 + [5.0])
     page = report.benchmarks_page(results, docs)
-    # Final means 300 and 30, std across seeds 141.4 and 14.1; last 5: mean of evaluations 2 to 6; 2 s per 1k steps
-    assert "| mvrl | 1, 2, 3, 4, 5 | 300.0 ± 141.4 | 60.0 ± 28.3 | 2.0 | 0.30 |" in page
-    assert "| td3 | 1, 2, 3, 4, 5 | 30.0 ± 14.1 | 6.0 ± 2.8 | 2.0 | 0.03 |" in page
-    # The oracle of the task, the no-regret table, the ablation beside the default, rliable with 5 seeds
-    assert "| oracle | 1, 2, 3, 4, 5 | 1000.0 ± 0.0 |" in page and "### HalfCheetah-v5, 20,000 steps" in page
+    # Final means 300 and 30, sample std across seeds 158.1 and 15.8; last 5: mean of evaluations 2 to 6; 2 s per 1k steps
+    assert "| mvrl | 1, 2, 3, 4, 5 | 300.0 ± 158.1 | 60.0 ± 31.6 | 2.0 | 0.30 |" in page
+    assert "| td3 | 1, 2, 3, 4, 5 | 30.0 ± 15.8 | 6.0 ± 3.2 | 2.0 | 0.03 |" in page
+    # One seed has no spread to give
+    assert "| sac | 1 | 5.0 | 1.0 | 2.0 | 0.01 |" in page
+    # The oracle of the task; the original is no task of its own but has the no-regret table
+    assert "| oracle | 1, 2, 3, 4, 5 | 1000.0 ± 0.0 |" in page
+    assert "\n#### HalfCheetah-v5, 20,000 steps\n" in page and "\n### HalfCheetah-v5," not in page
     assert "| mvrl | 1, 2, 3, 4, 5 | 900.0 ± 0.0 | 180.0 ± 0.0 | 2.0 | 0.90 |" in page
     assert "| mvrl_no_future | 1, 2, 3, 4, 5 | 50.0 ± 0.0 |" in page
     # The ablation table: the default, clustering on, then the variants
     ablation = page.split("## Ablations")[1]
     assert ablation.index("| mvrl | 1") < ablation.index("| mvrl_clustering | 1") < ablation.index("| mvrl_no_future |")
     assert "| mvrl_clustering | 1, 2, 3, 4, 5 | 200.0 ± 0.0 | 40.0 ± 0.0 | 2.0 | 0.20 |" in page
-    assert "| td3 | 30.0 [" in page.split("P(MVRL > algorithm)")[1]
+    # rliable with 5 seeds: IQM, and MVRL's probability of improvement (over mvrl_clustering's 200: 0, 1/2, 1, 1, 1)
+    rliable = page.split("P(MVRL > algorithm)")[1]
+    assert "| td3 | 30.0 [" in rliable and "| 1.00 [1.00, 1.00] |" in rliable.split("| td3 |")[1].splitlines()[0]
+    assert "| mvrl_clustering | 200.0 [200.0, 200.0] | 0.70 [" in rliable and "| sac |" not in rliable
     # The bootstrap intervals too are a function of the results files alone
     np.random.seed(1)
     assert report.benchmarks_page(results, docs) == page
@@ -191,15 +198,17 @@ def test_tuning_table_replaces_only_between_markers(tmp_path: Path):
     fake_run(results, "tuning/v0", "PendulumNoVel-v1", 10, [-900.0, -300.0], name="v0")
     fake_run(results, "tuning/v0", "PendulumNoVel-v1", 11, [-800.0, -200.0], name="v0")
     fake_run(results, "tuning/new", "PendulumNoVel-v1", 10, [-500.0, -150.0], name="new")
+    fake_run(results, "tuning/third", "PendulumNoVel-v1", 10, [-500.0, -280.0], name="third")
     design = tmp_path / "design.md"
     design.write_text("before\n<!-- tuning:begin -->\nold\n<!-- tuning:end -->\nafter\n")
     report.replace_between(design, "tuning", report.tuning_table(results))
     text = design.read_text()
     assert text.startswith("before\n<!-- tuning:begin -->\n") and text.endswith("<!-- tuning:end -->\nafter\n")
     assert "old" not in text
-    # Best final mean first
-    assert text.index("| new |") < text.index("| v0 |")
-    assert "| v0 | `{}` | abc1234 | 10: -300, 11: -200 | -250 | -550 |" in text
+    # Best final mean over the seeds every variant has first: v0's own mean (-250) is above third's, its seed 10 not
+    assert "ranked by the final return over the seeds every variant has (10):" in text
+    assert text.index("| new |") < text.index("| third |") < text.index("| v0 |")
+    assert "| v0 | `{}` | abc1234 | 10: -300, 11: -200 | -300 | -250 | -550 |" in text
 
 
 @pytest.mark.parametrize("page, marker", [("benchmarks.md", "report"), ("design.md", "tuning")])
