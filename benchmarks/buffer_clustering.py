@@ -12,13 +12,12 @@ Training time per step is measured on the same model for ``--train-steps`` steps
 import argparse
 import json
 import os
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 import torch as th
-from results_io import append_result, machine
+from results_io import append_result, commit, machine
 
 from sb3_mvrl import MVRL
 
@@ -45,7 +44,6 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="append the results as JSON lines")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     for size in args.sizes:
         model = MVRL(
             "MlpMultiViewPolicy",
@@ -77,7 +75,7 @@ def main() -> None:
                 str(freq): round(cluster_seconds / (cluster_seconds + freq * train_seconds_per_step), 4)
                 for freq in args.cluster_freq
             },
-            "commit": commit,
+            "commit": commit(),
             # Other work on the machine (two training runs read about 2 on 2 cores): timings quoted only near 1
             "load_average_1min": round(os.getloadavg()[0], 2),
             "cluster_sizes": sizes.tolist(),

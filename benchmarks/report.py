@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_mvrl.envs.registration import base_env_id
+
 RESULTS = Path(__file__).resolve().parent / "results"
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 BASELINES = ("td3", "sac", "td3_history", "ppo_lstm")
@@ -202,13 +204,6 @@ def provenance(runs: list[Run]) -> list[str]:
     ]
 
 
-def original(env: str) -> str:
-    """The fully observed original of a suite env id (``HalfCheetahNoVel-v5`` -> ``HalfCheetah-v5``)."""
-    for variant in ("NoVel", "NoPos", "Flicker", "Noise", "Missing"):
-        env = env.replace(variant, "")
-    return env
-
-
 def benchmarks_page(results: Path, docs: Path) -> str:
     """
     The benchmark page's results section, with its plots written beside the page.
@@ -242,9 +237,9 @@ def benchmarks_page(results: Path, docs: Path) -> str:
     lines += [*provenance(main_runs + ablation_runs), ""]
     groups = by_task(main_runs)
     for (env, steps), named in sorted(groups.items()):
-        if env == original(env):
+        if env == base_env_id(env):
             continue
-        oracle = groups.get((original(env), steps), {}).get("oracle", [])
+        oracle = groups.get((base_env_id(env), steps), {}).get("oracle", [])
         table_runs = {**named, **({"oracle": oracle} if oracle else {})}
         image = f"benchmarks_{env}.png"
         plot_task(env, table_runs, docs / image)
@@ -252,7 +247,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         lines += [f"### {env}, {steps:,} steps", "", *task_table(table_runs, oracle_final), "", *iqm_rows(table_runs)]
         lines += ["", f"![{env}]({image})", ""]
     no_regret = {
-        key: named for key, named in groups.items() if key[0] == original(key[0]) and {"mvrl", "oracle"} <= set(named)
+        key: named for key, named in groups.items() if key[0] == base_env_id(key[0]) and {"mvrl", "oracle"} <= set(named)
     }
     if no_regret:
         lines += ["### No regret: MVRL on the fully observed originals", "", "TD3 (`oracle`) and MVRL on the same budget.", ""]

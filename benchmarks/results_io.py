@@ -1,7 +1,8 @@
-"""What every benchmark script records with its results: the machine, and one JSON line per result."""
+"""What every benchmark script records with its results: the machine, the commit, and one JSON line per result."""
 
 import json
 import platform
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -9,6 +10,23 @@ from typing import Any
 def machine() -> str:
     """The machine a figure was measured on, as the results files record it."""
     return f"{platform.machine()} {platform.processor() or platform.platform()}"
+
+
+CHECKOUT = Path(__file__).resolve().parent.parent
+
+
+def commit(root: Path = CHECKOUT) -> str:
+    """
+    :param root: a checkout (default: this one)
+    :return: the commit it holds, with ``-dirty`` when its code (the package, ``hyperparams/``, ``train.py``) differs
+        from it, or ``unknown`` outside git
+    """
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root)
+    if head.returncode != 0:
+        return "unknown"
+    code = ["sb3_mvrl", "hyperparams", "train.py"]
+    dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *code], cwd=root).returncode
+    return head.stdout.strip() + ("-dirty" if dirty else "")
 
 
 def append_result(path: Path, result: dict[str, Any]) -> None:

@@ -40,8 +40,10 @@ from typing import Any
 
 import numpy as np
 import yaml
-from results_io import machine
+from results_io import commit, machine
 from stable_baselines3.common.save_util import load_from_zip_file
+
+from sb3_mvrl.envs.registration import VARIANTS, base_env_id
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -87,19 +89,6 @@ class Job:
         return Path(*parts, self.name or self.algo, f"{self.env}_{self.seed}")
 
 
-def oracle_env(env_id: str) -> str:
-    """
-    The fully observed original of a suite env: ``HalfCheetahNoVel-v5`` -> ``HalfCheetah-v5``.
-
-    :param env_id: a suite env id
-    :return: the original's id
-    """
-    for variant in ("NoVel", "NoPos", "Flicker", "Noise", "Missing"):
-        if variant in env_id:
-            return env_id.replace(variant, "")
-    return env_id
-
-
 def clustering_on(steps: int) -> dict[str, Any]:
     """
     MVRL's overrides for clustering on (off by default since the tuning runs of docs/design.md): the paper's
@@ -124,7 +113,7 @@ def suite_job(algo: str, env: str, seed: int, steps: int, suite: str | None = No
     :return: the job
     """
     if algo == "oracle":
-        return Job("td3", oracle_env(env), seed, steps, name="oracle", suite=suite)
+        return Job("td3", base_env_id(env), seed, steps, name="oracle", suite=suite)
     if algo == "mvrl_clustering":
         return Job("mvrl", env, seed, steps, name=algo, hyperparams=clustering_on(steps), suite=suite)
     return Job(algo, env, seed, steps, suite=suite)
@@ -311,13 +300,9 @@ def suite_jobs(suite: str) -> list[Job]:
         envs = ["HalfCheetahNoVel-v5", "HopperNoVel-v5", "Walker2dFlicker-v5"]
         jobs = mujoco_jobs(envs, [1, 2, 3], ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"])
         # No regret: MVRL on the fully observed originals, beside the oracle's runs
-        return jobs + mujoco_jobs([oracle_env(env) for env in envs], [1, 2, 3], ["mvrl"])
+        return jobs + mujoco_jobs([base_env_id(env) for env in envs], [1, 2, 3], ["mvrl"])
     if suite == "full":
-        envs = [
-            f"{body}{variant}-v5"
-            for body in ("HalfCheetah", "Hopper", "Walker2d", "Ant")
-            for variant in ("NoVel", "NoPos", "Flicker", "Noise", "Missing")
-        ]
+        envs = [f"{body}{variant}-v5" for body in ("HalfCheetah", "Hopper", "Walker2d", "Ant") for variant in VARIANTS]
         algos = ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"]
         return mujoco_jobs(envs, [1, 2, 3, 4, 5], algos, 1_000_000, "full")
     if suite == "ablation":
@@ -387,19 +372,6 @@ def hyperparams_arguments(job: Job) -> list[str]:
         overrides["policy_kwargs"] = {**merged, **overrides["policy_kwargs"]}
     # The RL Zoo evaluates each value as Python
     return ["--hyperparams", *(f"{key}:{value!r}" for key, value in overrides.items())] if overrides else []
-
-
-def commit(root: Path) -> str:
-    """
-    :param root: a checkout
-    :return: the commit it holds, with ``-dirty`` when its code differs from it, or ``unknown`` outside git
-    """
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root)
-    if head.returncode != 0:
-        return "unknown"
-    code = ["sb3_mvrl", "hyperparams", "train.py"]
-    dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *code], cwd=root).returncode
-    return head.stdout.strip() + ("-dirty" if dirty else "")
 
 
 @dataclass

@@ -11,14 +11,13 @@ step and one gradient step each).
 
 import argparse
 import json
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
-from results_io import append_result, machine
+from results_io import append_result, commit, machine
 from stable_baselines3 import TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
@@ -30,15 +29,6 @@ def buffer_bytes_per_transition(model: BaseAlgorithm) -> float:
     assert buffer is not None
     total = sum(array.nbytes for array in vars(buffer).values() if isinstance(array, np.ndarray))
     return total / (buffer.buffer_size * buffer.n_envs)
-
-
-def code_version() -> str | None:
-    """The commit of this checkout (with ``+dirty`` for uncommitted changes), None outside git."""
-    try:
-        commit = subprocess.run(["git", "describe", "--always", "--dirty=+dirty"], capture_output=True, text=True, check=True)
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return commit.stdout.strip()
 
 
 def main() -> None:
@@ -82,7 +72,7 @@ def main() -> None:
         "batch_size": args.batch_size,
         "mvrl_kwargs": args.mvrl_kwargs,
         "machine": machine(),
-        "code": code_version(),
+        "code": commit(),
         "s_per_1000_steps": {name: round(float(np.median(values)), 2) for name, values in seconds.items()},
         "all_chunks": {name: [round(v, 2) for v in values] for name, values in seconds.items()},
         "bytes_per_transition": {name: buffer_bytes_per_transition(model) for name, model in models.items()},

@@ -7,6 +7,9 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+# The smallest MVRL policy: for tests of the buffer, sampling and the API, not of learning
+TINY_POLICY = dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8)
+
 
 class Step(NamedTuple):
     """One step of an env as it happened: what the agent saw and did, and what the env returned."""

@@ -55,7 +55,7 @@ def test_suites():
             else:
                 assert job.name != "mvrl_clustering", job
         # Every partially observed task of the suite has MVRL with clustering on
-        assert clustering == {job.env for job in run.suite_jobs(suite) if job.env != run.oracle_env(job.env)}, suite
+        assert clustering == {job.env for job in run.suite_jobs(suite) if job.env != run.base_env_id(job.env)}, suite
     assert all(job.seed >= 10 for job in run.suite_jobs("tuning")), "tuning never uses the reported seeds"
     # The ablation's default is the quick and mujoco suites' own MVRL run, not a copy of it
     ablation_defaults = {job.folder for job in run.suite_jobs("ablation") if job.suite is None}
@@ -63,7 +63,7 @@ def test_suites():
     for suite in run.SUITES:
         folders = [job.folder for job in run.suite_jobs(suite)]
         assert len(folders) == len(set(folders)), f"two jobs of {suite} would share a results folder"
-    assert run.oracle_env("Walker2dFlicker-v5") == "Walker2d-v5"
+    assert run.base_env_id("Walker2dFlicker-v5") == "Walker2d-v5"
 
 
 def test_dry_run_lists_what_is_done(tmp_path: Path):

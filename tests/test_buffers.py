@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
-from conftest import assert_buffer_matches_logs, env_logs
+from conftest import TINY_POLICY, assert_buffer_matches_logs, env_logs
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -13,7 +13,6 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
 
 HISTORY = 5
-SMALL_NET = dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8)
 
 
 class WindowRecorder(BaseCallback):
@@ -59,7 +58,7 @@ def make_model(env, buffer_size: int, **kwargs) -> MVRL:
         history_length=HISTORY,
         learning_starts=60,
         batch_size=16,
-        policy_kwargs=SMALL_NET,
+        policy_kwargs=TINY_POLICY,
         seed=0,
         **kwargs,
     )
@@ -158,7 +157,7 @@ def run_case(rng: np.random.Generator, counting_env_fn) -> int:
         learning_starts=10**9,
         cluster_sample_ratio=0.0,
         replay_buffer_kwargs={"handle_timeout_termination": bool(rng.random() < 0.8)},
-        policy_kwargs=SMALL_NET,
+        policy_kwargs=TINY_POLICY,
         seed=int(rng.integers(1000)),
     )
     model.learn(steps * n_envs)
@@ -233,7 +232,7 @@ def test_load_replay_buffer_checks_before_installing(tmp_path, counting_env_fn):
         with pytest.raises(ValueError, match=match):
             other.load_replay_buffer(tmp_path / name)
         assert other.replay_buffer is installed
-    longer = MVRL("MlpMultiViewPolicy", other.get_env(), history_length=HISTORY + 1, buffer_size=60, policy_kwargs=SMALL_NET)
+    longer = MVRL("MlpMultiViewPolicy", other.get_env(), history_length=HISTORY + 1, buffer_size=60, policy_kwargs=TINY_POLICY)
     installed = longer.replay_buffer
     with pytest.raises(ValueError, match=f"history_length={HISTORY}, the model {HISTORY + 1}"):
         longer.load_replay_buffer(tmp_path / "good.pkl")

@@ -3,13 +3,12 @@
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import TINY_POLICY
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.save_util import save_to_pkl
 
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
-
-SMALL_POLICY = dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8)
 
 
 def filled_buffer(counting_env_fn, ratio: float, size: int = 200, n_envs: int = 2) -> MultiViewReplayBuffer:
@@ -29,7 +28,7 @@ def filled_buffer(counting_env_fn, ratio: float, size: int = 200, n_envs: int = 
 def small_mvrl(env, history_length: int = 3, policy_kwargs: dict | None = None, **kwargs) -> MVRL:
     """An MVRL with a tiny policy, quick to cluster, clustering on; ``kwargs`` override the short schedule."""
     schedule = {"learning_starts": 20, "batch_size": 16, "cluster_sample_ratio": 0.15, **kwargs}
-    policy_kwargs = policy_kwargs or SMALL_POLICY
+    policy_kwargs = policy_kwargs or TINY_POLICY
     return MVRL("MlpMultiViewPolicy", env, history_length=history_length, policy_kwargs=policy_kwargs, **schedule)
 
 
@@ -231,7 +230,7 @@ def test_clustering_with_each_view_ablated(counting_env_fn, views):
         make_vec_env(counting_env_fn, n_envs=1, seed=0),
         cluster_freq=40,
         cluster_sample_ratio=0.5,
-        policy_kwargs={**SMALL_POLICY, "views": views},
+        policy_kwargs={**TINY_POLICY, "views": views},
         seed=0,
     )
     model.learn(80)

@@ -22,6 +22,7 @@ from sb3_mvrl.envs import (
     RemovePosition,
     RemoveVelocity,
     SensorMissing,
+    base_env_id,
     make_pomdp,
     observation_layout,
     register_pomdp_envs,
@@ -108,6 +109,15 @@ def test_registered_ids() -> None:
     assert gym.spec("AntFlicker-v5").max_episode_steps == 1000
     # rl-zoo3's id is never registered here
     assert "PendulumNoVel-v1" not in POMDP_ENV_IDS
+
+
+def test_base_env_id_is_the_registered_original() -> None:
+    # The id says it, and so does the registration: the env the variant wraps
+    for env_id in POMDP_ENV_IDS:
+        assert base_env_id(env_id) == gym.spec(env_id).kwargs["env_id"]
+    assert base_env_id("PendulumNoVel-v1") == "Pendulum-v1"
+    for env_id in ("HalfCheetah-v5", "NoVel-v1", "CartPole"):
+        assert base_env_id(env_id) == env_id
     if "PendulumNoVel-v1" in gym.registry:
         assert gym.spec("PendulumNoVel-v1").entry_point != ENTRY_POINT
     # A second registration is a silent no-op

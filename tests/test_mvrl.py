@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import TINY_POLICY
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
@@ -354,9 +355,6 @@ def test_load_applies_the_exploration_noise(tmp_path):
     MVRL("MlpMultiViewPolicy", "Pendulum-v1", action_noise=noise, **SMALL).save(tmp_path / "given")
     np.testing.assert_allclose(MVRL.load(tmp_path / "given", exploration_noise=0.3).action_noise._sigma, [0.7])
     np.testing.assert_allclose(MVRL.load(tmp_path / "default", action_noise=noise).action_noise._sigma, [0.7])
-
-
-TINY_POLICY = dict(net_arch=[16], history_hidden_size=8, present_dim=8, future_dim=8)
 
 
 def filled_model(env, **kwargs) -> MVRL:

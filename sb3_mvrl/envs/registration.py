@@ -48,6 +48,23 @@ def pomdp_env_id(env_id: str, variant: str) -> str:
     return f"{name}{variant}-v{version}"
 
 
+def base_env_id(env_id: str) -> str:
+    """
+    The fully observed original of a variant's id, e.g. ``"HalfCheetahNoVel-v5" -> "HalfCheetah-v5"`` (the inverse of
+    :func:`pomdp_env_id`; ``PendulumNoVel-v1`` gives ``Pendulum-v1`` too). Any other id is returned as it is.
+
+    :param env_id: A gymnasium id
+    :return: The id of its fully observed original
+    """
+    if "-v" not in env_id:
+        return env_id
+    name, version = env_id.rsplit("-v", 1)
+    for variant in VARIANTS:
+        if name.endswith(variant) and len(name) > len(variant):
+            return f"{name[: -len(variant)]}-v{version}"
+    return env_id
+
+
 POMDP_ENV_IDS: tuple[str, ...] = tuple(
     env_id
     for env_id in (pomdp_env_id(base, variant) for base in BASE_ENV_IDS for variant in VARIANTS)
