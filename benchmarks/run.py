@@ -487,7 +487,7 @@ def claim(job: Job, results: Path) -> bool:
 
     :param job: the job
     :param results: the results root
-    :return: False when another live process holds the job
+    :return: False when another live process holds the job, or has finished it meanwhile
     """
     out = results / job.folder
     out.mkdir(parents=True, exist_ok=True)
@@ -502,6 +502,10 @@ def claim(job: Job, results: Path) -> bool:
             continue
         with os.fdopen(descriptor, "w") as file:
             file.write(f"{socket.gethostname()} {os.getpid()}\n")
+        if status(job, results) == "done":
+            # Another sitting finished it since this one listed its jobs
+            release(job, results)
+            return False
         return True
     return False
 
@@ -549,7 +553,7 @@ def run_local(jobs: list[Job], results: Path, logs: Path, n_jobs: int, threads: 
 
     def run_one(job: Job) -> bool:
         if not claim(job, results):
-            print(f"{job.folder}: another run.py is running it, skipped", flush=True)
+            print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
             return True
         try:
             result = run_job(job, logs, threads)
@@ -591,7 +595,7 @@ def run_ray(jobs: list[Job], results: Path, logs: Path, threads: int, address: s
         )
     claimed = [job for job in jobs if claim(job, results)]
     for job in [job for job in jobs if job not in claimed]:
-        print(f"{job.folder}: another run.py is running it, skipped", flush=True)
+        print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
     # Workers on a cluster have the checkout without its .git: the commit is this one's
     driver_commit = commit(ROOT)
     try:

@@ -104,6 +104,10 @@ def test_a_job_is_claimed_by_one_process_at_a_time(tmp_path: Path):
     (tmp_path / job.folder / run.RUNNING).write_text(f"{run.socket.gethostname()} {ended.stdout.strip()}\n")
     assert run.claim(job, tmp_path)
     run.release(job, tmp_path)
+    # A job that another sitting finished after this one listed it is not run again
+    (tmp_path / job.folder).mkdir(parents=True)
+    (tmp_path / job.folder / "run.json").write_text(json.dumps({"steps": job.steps, "hyperparams": job.hyperparams}))
+    assert not run.claim(job, tmp_path) and not (tmp_path / job.folder / run.RUNNING).exists()
 
 
 def test_run_local_counts_any_failure_and_gives_the_job_back(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
