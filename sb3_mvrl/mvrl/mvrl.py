@@ -265,6 +265,8 @@ class MVRL(OffPolicyAlgorithm):
         MultiViewKMeans(n_clusters=self.n_clusters, **self.clustering_kwargs).check_params()
 
     def _setup_model(self) -> None:
+        # load(clustering_kwargs=None) means none, as in the constructor
+        self.clustering_kwargs = self.clustering_kwargs or {}
         self._check_params()
         check_spaces(self.observation_space, self.action_space)
         # Equal at construction; MVRL.load(path, history_length=k) would otherwise build the saved policy and
