@@ -244,8 +244,9 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         image = f"benchmarks_{env}.png"
         plot_task(env, table_runs, docs / image)
         oracle_final = summary(oracle)["final"] if oracle else None
-        lines += [f"### {env}, {steps:,} steps", "", *task_table(table_runs, oracle_final), "", *iqm_rows(table_runs)]
-        lines += ["", f"![{env}]({image})", ""]
+        rliable = iqm_rows(table_runs)
+        lines += [f"### {env}, {steps:,} steps", "", *task_table(table_runs, oracle_final), ""]
+        lines += [*rliable, *([""] if rliable else []), f"![{env}]({image})", ""]
     no_regret = {
         key: named for key, named in groups.items() if key[0] == base_env_id(key[0]) and {"mvrl", "oracle"} <= set(named)
     }
