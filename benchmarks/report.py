@@ -77,6 +77,11 @@ def sort_names(names: list[str]) -> list[str]:
     return sorted(names, key=lambda name: (ORDER.index(name) if name in ORDER else len(ORDER), name))
 
 
+def spread(values: np.ndarray) -> float:
+    """The sample std across seeds (numpy's default, n, would understate a few seeds' spread); NaN for one seed."""
+    return float(values.std(ddof=1)) if len(values) > 1 else float("nan")
+
+
 def summary(runs: list[Run]) -> dict[str, float]:
     """
     :param runs: the seeds of one algorithm on one task
@@ -86,13 +91,11 @@ def summary(runs: list[Run]) -> dict[str, float]:
     finals = np.array([run.returns[-1] for run in runs])
     last5 = np.array([run.returns[-5:].mean() for run in runs])
     seconds_per_1k = np.mean([1000 * run.record["seconds"] / run.record["steps"] for run in runs])
-    # The spread of a few seeds: numpy's default (n) would understate it by sqrt(n / (n - 1))
-    std = (lambda values: values.std(ddof=1)) if len(runs) > 1 else (lambda values: float("nan"))
     return {
         "final": finals.mean(),
-        "final_std": std(finals),
+        "final_std": spread(finals),
         "last5": last5.mean(),
-        "last5_std": std(last5),
+        "last5_std": spread(last5),
         "s_per_1k": seconds_per_1k,
     }
 
