@@ -220,6 +220,9 @@ def tuning_jobs() -> list[Job]:
         "cheetah_vecnorm": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS),
         # And the heads at TD3's rate on this task (td3.yml), the history encoder keeping the rate it has in both tasks
         "cheetah_vecnorm_fast_heads": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS, **FAST_HEADS),
+        # The history GRU reading each observed dimension divided by max(1, its running RMS): the velocities brought to
+        # unit scale, the small dimensions read exactly as they are (unlike symlog and VecNormalize)
+        "cheetah_unit_scale": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_unit_scale": True}),
         # Standardised targets at a tenth of the weight: about the published loss's weight on HalfCheetahNoVel-v5,
         # whose raw targets have a mean square near 0.16 (benchmarks/results/future_target_scale.jsonl)
         "cheetah_norm_coef": settings(PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}),
@@ -253,6 +256,7 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_symlog_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs=symlog_both),
         "novelcheetah_vecnorm": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS),
         "novelcheetah_vecnorm_fast_heads": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS, **FAST_HEADS),
+        "novelcheetah_unit_scale": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_unit_scale": True}),
         "novelcheetah_norm_coef": settings(
             PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}
         ),
@@ -268,6 +272,7 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_symlog_future": (102, 103),
         "novelcheetah_vecnorm": (102, 103),
         "novelcheetah_vecnorm_fast_heads": (102, 103),
+        "novelcheetah_unit_scale": (102, 103),
     }
     # The long runs first, so that two workers finish together
     jobs = [

@@ -495,6 +495,9 @@ class MVRL(OffPolicyAlgorithm):
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            if self.policy.history_scale is not None:
+                # Before the passes below, so that the encoders and their targets read this step's windows alike
+                self.policy.history_scale.update(data.observations)
             current = (data.observations, data.history_observations, data.history_actions, data.history_mask)
             following = (
                 data.next_observations,

@@ -51,48 +51,37 @@ def future_loss(prediction: th.Tensor, next_observations: th.Tensor, rewards: th
     return F.mse_loss(prediction[:, :-1], next_observations.flatten(1)) + F.mse_loss(prediction[:, -1:], rewards)
 
 
-class FutureTargetNorm(nn.Module):
+class RunningMoments(nn.Module):
     """
-    Running mean and variance of the future head's targets (next observation, reward), per dimension.
+    Running mean and variance of a batch of vectors, per dimension, kept as buffers (saved and loaded with the
+    policy). Every batch weighs alike and the statistics never decay, as VecNormalize's do.
 
-    Without it the head's loss scales with the observation: on HalfCheetah-v5 the joint velocities have a
-    variance near 100, against 0.1 for the joint angles, so the loss on the shared encoder is hundreds of times
-    larger when the velocities are observed, and predicting them crowds out what the critic needs
-    (docs/design.md). Standardised targets give every task the same loss scale, and the prediction that the
-    heads read is at unit scale too. The statistics weigh every training batch alike and never decay, as
-    VecNormalize's do; they are buffers, saved and loaded with the policy.
-
-    :param dim: number of target dimensions (obs_dim + 1)
-    :param epsilon: added to the variance before its square root
-    :param clip: bound of the standardised targets, so that a dimension that was constant until now cannot
-        give a huge loss (VecNormalize's ``clip_obs``)
+    :param dim: number of dimensions
     """
 
     mean: th.Tensor
     var: th.Tensor
     count: th.Tensor
 
-    def __init__(self, dim: int, epsilon: float = 1e-8, clip: float = 10.0):
+    def __init__(self, dim: int):
         super().__init__()
-        self.epsilon = epsilon
-        self.clip = clip
         self.register_buffer("mean", th.zeros(dim))
         self.register_buffer("var", th.ones(dim))
         # An integer count is exact however long the training, and works on every device
         self.register_buffer("count", th.zeros((), dtype=th.long))
 
     @th.no_grad()
-    def update(self, targets: th.Tensor) -> None:
+    def update(self, values: th.Tensor) -> None:
         """
         Merge a batch into the statistics (the parallel form of Welford's algorithm, as SB3's RunningMeanStd,
         which works on numpy arrays: here the statistics stay on the policy's device, with no host copy per step).
 
-        :param targets: (batch, dim)
+        :param values: (batch, dim)
         """
-        targets = targets.to(self.mean.dtype)
-        batch_count = targets.shape[0]
-        batch_mean = targets.mean(dim=0)
-        batch_var = targets.var(dim=0, unbiased=False)
+        values = values.flatten(1).to(self.mean.dtype)
+        batch_count = values.shape[0]
+        batch_mean = values.mean(dim=0)
+        batch_var = values.var(dim=0, unbiased=False)
         total = self.count + batch_count
         weight = (batch_count / total).to(self.mean.dtype)
         delta = batch_mean - self.mean
@@ -101,6 +90,28 @@ class FutureTargetNorm(nn.Module):
         self.var.lerp_(batch_var, weight).add_(delta.square() * weight * (1 - weight))
         self.count.copy_(total)
 
+
+class FutureTargetNorm(RunningMoments):
+    """
+    Standardises the future head's targets (next observation, reward) by their running statistics.
+
+    Without it the head's loss scales with the observation: on HalfCheetah-v5 the joint velocities have a
+    variance near 100, against 0.1 for the joint angles, so the loss on the shared encoder is hundreds of times
+    larger when the velocities are observed, and predicting them crowds out what the critic needs
+    (docs/design.md). Standardised targets give every task the same loss scale, and the prediction that the
+    heads read is at unit scale too.
+
+    :param dim: number of target dimensions (obs_dim + 1)
+    :param epsilon: added to the variance before its square root
+    :param clip: bound of the standardised targets, so that a dimension that was constant until now cannot
+        give a huge loss (VecNormalize's ``clip_obs``)
+    """
+
+    def __init__(self, dim: int, epsilon: float = 1e-8, clip: float = 10.0):
+        super().__init__(dim)
+        self.epsilon = epsilon
+        self.clip = clip
+
     def forward(self, targets: th.Tensor) -> th.Tensor:
         """
         :param targets: (batch, dim)
@@ -108,6 +119,32 @@ class FutureTargetNorm(nn.Module):
         """
         standardised = (targets.to(self.mean.dtype) - self.mean) / th.sqrt(self.var + self.epsilon)
         return standardised.clamp(-self.clip, self.clip).to(targets.dtype)
+
+
+class UnitScale(RunningMoments):
+    """
+    Divides each dimension by ``max(1, its running root mean square)``: a dimension larger than unit scale
+    (a joint velocity) is brought down to it, one at or below unit scale (a joint angle) passes unchanged.
+
+    Unlike standardising (VecNormalize, :class:`FutureTargetNorm`) it never amplifies a barely moving dimension,
+    and unlike ``symlog`` it leaves small values exactly as they are, so on a task whose observations are
+    all small it changes nothing; there is no shift either, so zeros (a window's padding) stay zeros.
+
+    :param dim: number of dimensions
+    """
+
+    def scale(self) -> th.Tensor:
+        """
+        :return: (dim,) the divisor of each dimension, at least 1 (exactly 1 before the first update)
+        """
+        return th.sqrt(self.mean.square() + self.var).clamp(min=1.0)
+
+    def forward(self, values: th.Tensor) -> th.Tensor:
+        """
+        :param values: (..., dim)
+        :return: the values, each dimension divided by its scale
+        """
+        return values / self.scale().to(values.dtype)
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -152,7 +189,9 @@ class MultiViewExtractor(nn.Module):
       as far as the losses find it useful, instead of entering the heads at unit scale however little it carries.
       With ``history_symlog`` the GRU reads the window's observations through ``symlog(x) = sign(x) * log(1 + abs(x))``:
       large inputs (MuJoCo joint velocities reach tens) saturate its gates at initialisation, while symlog
-      leaves small ones nearly as they are, with no statistics to keep.
+      leaves small ones nearly as they are, with no statistics to keep. With a ``history_scale`` the GRU reads each
+      observed dimension divided by max(1, its running root mean square) (:class:`UnitScale`): the same large inputs
+      are brought to unit scale, and small ones are read exactly as they are.
     - present: an MLP over the current observation.
     - future (unless ``future_action``, where the critic holds the future head): a head on (history, present)
       that predicts the next observation and the reward, trained by :func:`future_loss`; with
@@ -174,6 +213,8 @@ class MultiViewExtractor(nn.Module):
     :param future_trains_present: the future head's loss reaches the present MLP (False: the history encoder only)
     :param history_gain: initial gain of the history features' LayerNorm
     :param history_symlog: the GRU reads symlog of the window's observations
+    :param history_scale: the statistics that the GRU's observations are divided by (None: read as they are); the
+        policy passes one instance to all its encoders and their targets, so that they all read the same inputs
     :param activation_fn: activation function
     """
 
@@ -192,6 +233,7 @@ class MultiViewExtractor(nn.Module):
         future_trains_present: bool = True,
         history_gain: float = 1.0,
         history_symlog: bool = False,
+        history_scale: UnitScale | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
     ):
         super().__init__()
@@ -212,8 +254,11 @@ class MultiViewExtractor(nn.Module):
                 "future_action, future_features and future_trains_present set up the future head, which the views "
                 f"do not include: add 'future' to views (got {views}) or leave them at their defaults."
             )
-        if history_symlog and "history" not in self.views:
-            raise ValueError(f"history_symlog transforms the history GRU's input, but views {views} have no 'history'.")
+        for name, on in (("history_symlog", history_symlog), ("history_unit_scale", history_scale is not None)):
+            if on and "history" not in self.views:
+                raise ValueError(f"{name} transforms the history GRU's input, but views {views} have no 'history'.")
+        if history_symlog and history_scale is not None:
+            raise ValueError("history_symlog and history_unit_scale are two choices of the GRU's input: pick one.")
         if not future_trains_present and "present" not in self.views:
             raise ValueError(
                 f"future_trains_present=False keeps the future loss out of the present MLP, but views {views} have "
@@ -232,6 +277,7 @@ class MultiViewExtractor(nn.Module):
             nn.init.constant_(self.history_norm.weight, history_gain)
             features_dim += history_hidden_size
         self.history_symlog = history_symlog
+        self.history_scale = history_scale
         if "present" in self.views:
             self.present_net = nn.Sequential(nn.Linear(self.obs_dim, present_dim), activation_fn())
             features_dim += present_dim
@@ -266,6 +312,8 @@ class MultiViewExtractor(nn.Module):
             window = history_observations.flatten(2)
             if self.history_symlog:
                 window = symlog(window)
+            elif self.history_scale is not None:
+                window = self.history_scale(window)
             steps = th.cat([window, history_actions, history_mask.unsqueeze(-1)], dim=-1)
             chunk = self.history_chunk_size
             if steps.shape[1] % chunk:
@@ -511,6 +559,9 @@ class MultiViewPolicy(BasePolicy):
         near closed)
     :param history_symlog: the history GRU reads ``symlog(x) = sign(x) * log(1 + abs(x))`` of the window's observations,
         so that large observations (joint velocities) do not saturate its gates
+    :param history_unit_scale: the history GRU reads each observed dimension divided by max(1, its running root
+        mean square over the training batches) (:class:`UnitScale`, saved with the policy): large observations are
+        brought to unit scale, small ones are read exactly as they are
     :param normalize_future: the future head predicts its targets standardised by their running mean and
         variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
     :param future_symlog: the future head predicts ``symlog`` of the next observation (the reward as it is):
@@ -547,6 +598,7 @@ class MultiViewPolicy(BasePolicy):
         future_trains_present: bool = True,
         history_gain: float = 1.0,
         history_symlog: bool = False,
+        history_unit_scale: bool = False,
         normalize_future: bool = False,
         future_symlog: bool = False,
         share_features_extractor: bool = True,
@@ -589,6 +641,10 @@ class MultiViewPolicy(BasePolicy):
         self.future_trains_present = future_trains_present
         self.history_gain = history_gain
         self.history_symlog = history_symlog
+        self.history_unit_scale = history_unit_scale
+        obs_dim = int(np.prod(observation_space.shape))
+        # One instance for every encoder and target: they all read the window through the same statistics
+        self.history_scale = UnitScale(obs_dim) if history_unit_scale else None
         self.normalize_future = normalize_future
         self.future_symlog = future_symlog
         self.share_features_extractor = share_features_extractor
@@ -606,6 +662,7 @@ class MultiViewPolicy(BasePolicy):
             future_trains_present=future_trains_present,
             history_gain=history_gain,
             history_symlog=history_symlog,
+            history_scale=self.history_scale,
             activation_fn=activation_fn,
         )
         for name, on in (("normalize_future", normalize_future), ("future_symlog", future_symlog)):
@@ -616,7 +673,6 @@ class MultiViewPolicy(BasePolicy):
                 )
         if future_symlog and normalize_future:
             raise ValueError("normalize_future and future_symlog are two choices of the future head's targets: pick one.")
-        obs_dim = int(np.prod(observation_space.shape))
         self.future_norm = FutureTargetNorm(obs_dim + 1) if normalize_future else None
         self._build(lr_schedule, actor_arch, critic_arch)
 
@@ -690,6 +746,7 @@ class MultiViewPolicy(BasePolicy):
                 future_trains_present=self.future_trains_present,
                 history_gain=self.history_gain,
                 history_symlog=self.history_symlog,
+                history_unit_scale=self.history_unit_scale,
                 normalize_future=self.normalize_future,
                 future_symlog=self.future_symlog,
                 share_features_extractor=self.share_features_extractor,
