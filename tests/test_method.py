@@ -11,7 +11,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_mvrl import MVRL
-from sb3_mvrl.mvrl.policies import FutureTargetNorm, MultiViewPolicy, future_loss
+from sb3_mvrl.mvrl.policies import FutureTargetNorm, MultiViewPolicy, UnitScale, future_loss
 
 SMALL_POLICY = dict(net_arch=[16], history_hidden_size=16, present_dim=16, future_dim=8)
 
@@ -354,6 +354,84 @@ def test_history_symlog_transforms_only_the_history_input(counting_env_fn, tmp_p
         encoders = (policy.critic.features_extractor, policy.critic_target.features_extractor)
         assert all(encoder.history_symlog for encoder in encoders)
     assert not plain.policy.history_symlog and not raw.history_symlog
+
+
+def test_unit_scale_brings_only_large_dimensions_to_unit_scale():
+    scale = UnitScale(3)
+    values = th.tensor([[0.3, -40.0, 0.0], [2.0, 7.0, 0.0]])
+    # Before any statistics it is the identity, exactly
+    assert th.equal(scale(values), values)
+    rng = np.random.default_rng(0)
+    # A joint angle (RMS 0.5), a joint velocity (RMS 10) and a dimension with a large mean and no spread (RMS 3)
+    batch = rng.normal(loc=[0.0, 0.0, 3.0], scale=[0.5, 10.0, 1e-3], size=(4096, 3))
+    scale.update(th.as_tensor(batch, dtype=th.float32))
+    rms = np.sqrt((batch**2).mean(axis=0))
+    expected_divisor = np.maximum(rms, 1.0)
+    np.testing.assert_allclose(scale.scale().numpy(), expected_divisor, rtol=1e-4)
+    assert scale.scale()[0].item() == 1.0
+    scaled = scale(values)
+    # The small dimension passes unchanged, bit for bit; the others are divided; zeros stay zeros
+    assert th.equal(scaled[:, 0], values[:, 0])
+    np.testing.assert_allclose(scaled[:, 1].numpy(), values[:, 1].numpy() / expected_divisor[1], rtol=1e-4)
+    assert th.equal(scaled[:, 2], th.zeros(2))
+    # Windows (batch, n, dim) are scaled per dimension too
+    th.testing.assert_close(scale(values[None].expand(4, -1, -1)), scaled[None].expand(4, -1, -1))
+
+
+def test_history_unit_scale_transforms_only_the_history_input(counting_env_fn, tmp_path):
+    settings = {**SMALL_POLICY, "share_features_extractor": False}
+    model = make_model(counting_env_fn, policy_kwargs={**settings, "history_unit_scale": True})
+    plain = make_model(counting_env_fn, policy_kwargs=settings)
+    policy = model.policy
+    encoders = [policy.critic.features_extractor, policy.critic_target.features_extractor]
+    encoders += [policy.actor.features_extractor, policy.actor_target.features_extractor]
+    # One set of statistics for every encoder and target
+    assert policy.history_scale is not None and all(encoder.history_scale is policy.history_scale for encoder in encoders)
+    assert plain.policy.history_scale is None and plain.critic.features_extractor.history_scale is None
+
+    # train() merges the observations of every batch into the statistics, once per gradient step
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        obs, action = rng.normal(size=3) * [0.5, 20.0, 1.0], rng.uniform(-1, 1, size=2)
+        add(model, obs, obs, action, 0.0, True)
+    model.train(gradient_steps=6, batch_size=32)
+    assert policy.history_scale.count.item() == 6 * 32
+    divisor = policy.history_scale.scale()
+    assert divisor[0].item() == 1.0 and divisor[1].item() > 10.0
+
+    # The history view is the GRU on the window divided by the divisor; the present view reads the raw observation
+    scaled, raw = policy.critic.features_extractor, plain.critic.features_extractor
+    raw.load_state_dict({k: v for k, v in scaled.state_dict().items() if not k.startswith("history_scale.")})
+    observations, window = th.randn(4, 3), 20 * th.randn(4, 5, 3)
+    actions, mask = th.rand(4, 5, 2), th.ones(4, 5)
+    with th.no_grad():
+        views = scaled.encode_views(observations, window, actions, mask)
+        by_hand = raw.encode_views(observations, window / divisor, actions, mask)
+        th.testing.assert_close(views["history"], by_hand["history"])
+        assert not th.allclose(views["history"], raw.encode_views(observations, window, actions, mask)["history"])
+        th.testing.assert_close(views["present"], by_hand["present"])
+
+    # Save/load keeps the setting and the statistics exactly, shared again by every encoder
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=model.get_env())
+    assert (
+        loaded.policy.history_unit_scale
+        and loaded.policy.critic_target.features_extractor.history_scale is loaded.policy.history_scale
+    )
+    for name in ("mean", "var", "count"):
+        assert th.equal(getattr(loaded.policy.history_scale, name), getattr(policy.history_scale, name)), name
+
+
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        ({"history_unit_scale": True, "views": ("present", "future")}, "no 'history'"),
+        ({"history_unit_scale": True, "history_symlog": True}, "pick one"),
+    ],
+)
+def test_history_unit_scale_needs_a_history_view_and_no_symlog(counting_env_fn, settings, message):
+    with pytest.raises(ValueError, match=message):
+        make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, **settings})
 
 
 @pytest.mark.parametrize("future_action", [False, True])

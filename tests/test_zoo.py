@@ -215,7 +215,7 @@ def test_sampler_builds_mvrl():
     assert hyperparams_opt.HYPERPARAMS_SAMPLER["mvrl"] is sample_mvrl_params
     assert hyperparams_opt.HYPERPARAMS_CONVERTER["mvrl"] is convert_mvrl_params
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    future_heads, clustering, symlog, targets = [], [], [], []
+    future_heads, clustering, history_inputs, targets = [], [], [], []
     for _ in range(20):
         trial = study.ask()
         params = sample_mvrl_params(trial, 1, 1, {})
@@ -226,11 +226,18 @@ def test_sampler_builds_mvrl():
             old = {k: v for k, v in trial.params.items() if k != "future_targets"}
             old["normalize_future"] = trial.params["future_targets"] == "standardised"
             assert convert_mvrl_params(old) == params
+        if trial.params["history_input"] in ("raw", "symlog"):
+            # And one stored before the GRU's input became one categorical
+            old = {k: v for k, v in trial.params.items() if k != "history_input"}
+            old["history_symlog"] = trial.params["history_input"] == "symlog"
+            assert convert_mvrl_params(old) == params
         model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
         assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]
-        assert model.policy.history_symlog == trial.params["history_symlog"]
-        symlog.append(trial.params["history_symlog"])
+        assert model.policy.history_symlog == (trial.params["history_input"] == "symlog")
+        assert model.policy.history_unit_scale == (trial.params["history_input"] == "unit_scale")
+        assert (model.policy.history_scale is not None) == model.policy.history_unit_scale
+        history_inputs.append(trial.params["history_input"])
         future_heads.append(trial.params["future_head"])
         if trial.params["future_head"]:
             assert model.policy.views == ("history", "present", "future")
@@ -254,8 +261,8 @@ def test_sampler_builds_mvrl():
         else:
             # Off, as by default: no ratio sampled
             assert model.cluster_sample_ratio == 0.0 and "cluster_sample_ratio" not in trial.params
-    assert set(future_heads) == set(clustering) == set(symlog) == {False, True}
-    assert set(targets) == {"raw", "standardised", "symlog"}
+    assert set(future_heads) == set(clustering) == {False, True}
+    assert set(targets) == {"raw", "standardised", "symlog"} and set(history_inputs) == {"raw", "symlog", "unit_scale"}
 
 
 def test_register_is_idempotent():

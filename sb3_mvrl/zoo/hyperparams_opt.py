@@ -14,6 +14,9 @@ NET_ARCH_NAMES = ["small", "medium", "big"]
 # The future head's targets: as they are, standardised per dimension (normalize_future), symlog of the next
 # observation (future_symlog)
 FUTURE_TARGETS = ("raw", "standardised", "symlog")
+# What the history GRU reads: the observations as they are, through symlog (history_symlog), or each dimension
+# divided by max(1, its running RMS) (history_unit_scale)
+HISTORY_INPUTS = ("raw", "symlog", "unit_scale")
 
 
 def worker_name() -> str:
@@ -37,12 +40,18 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     names = (
         "history_hidden_size",
         "history_chunk_size",
-        "history_symlog",
         "future_action",
         "future_features",
         "future_trains_present",
     )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
+    if "history_symlog" in hyperparams:
+        # A trial stored before the GRU's input became one categorical
+        hyperparams["history_input"] = "symlog" if hyperparams.pop("history_symlog") else "raw"
+    if "history_input" in hyperparams:
+        history_input = hyperparams.pop("history_input")
+        history_kwargs["history_symlog"] = history_input == "symlog"
+        history_kwargs["history_unit_scale"] = history_input == "unit_scale"
     if "normalize_future" in hyperparams:
         # A trial stored before the head's targets became one categorical
         hyperparams["future_targets"] = "standardised" if hyperparams.pop("normalize_future") else "raw"
@@ -89,8 +98,8 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
         # Window steps per GRU step; every sampled history_length is at least 5
         "history_chunk_size": trial.suggest_categorical("history_chunk_size", [1, 3, 5]),
-        # Whether the GRU reads symlog of the observations (large ones saturate its gates)
-        "history_symlog": trial.suggest_categorical("history_symlog", [False, True]),
+        # How the GRU reads the observations (large ones saturate its gates when read as they are)
+        "history_input": trial.suggest_categorical("history_input", list(HISTORY_INPUTS)),
         # Whether the policy has the future head at all
         "future_head": trial.suggest_categorical("future_head", [False, True]),
     }
