@@ -12,7 +12,6 @@ concatenation of the views, z-scored per feature (the scaling is included in the
 
 import argparse
 import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import sklearn
 import torch as th
+from results_io import machine_details
 from sklearn.cluster import KMeans, MiniBatchKMeans
 from sklearn.metrics import adjusted_rand_score
 from threadpoolctl import threadpool_limits
@@ -107,20 +107,6 @@ def time_method(
     }
 
 
-def machine_description() -> str:
-    """
-    :return: Platform, processor and number of CPUs
-    """
-    processor = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            names = [line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")]
-        processor = names[0] if names else processor
-    except OSError:
-        pass
-    return f"{platform.platform()}, {processor or 'unknown processor'}, nproc={os.cpu_count()}"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000], help="Numbers of rows")
@@ -176,7 +162,7 @@ def main() -> None:
     lines = [
         "# MultiViewKMeans vs scikit-learn",
         "",
-        f"- Machine: {machine_description()}",
+        f"- Machine: {machine_details()}",
         f"- Threads: torch.set_num_threads({args.threads}), threadpoolctl limits BLAS/OpenMP to {args.threads}",
         f"- Versions: torch {th.__version__}, scikit-learn {sklearn.__version__}, numpy {np.__version__}",
         f"- Data: {args.n_clusters} planted clusters, three float32 views ({view_text}); data seed {args.data_seed} + n_rows",

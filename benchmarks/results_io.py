@@ -1,6 +1,7 @@
 """What every benchmark script records with its results: the machine, the commit, and one JSON line per result."""
 
 import json
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -10,6 +11,18 @@ from typing import Any
 def machine() -> str:
     """The machine a figure was measured on, as the results files record it."""
     return f"{platform.machine()} {platform.processor() or platform.platform()}"
+
+
+def machine_details() -> str:
+    """The machine in full, for a page that quotes timings: platform, processor model and number of CPUs."""
+    processor = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            names = [line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")]
+        processor = names[0] if names else processor
+    except OSError:
+        pass
+    return f"{platform.platform()}, {processor or 'unknown processor'}, nproc={os.cpu_count()}"
 
 
 CHECKOUT = Path(__file__).resolve().parent.parent
