@@ -15,8 +15,13 @@ default: &mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300])"
 
 # === MuJoCo ===
+# The fully observed originals (HalfCheetah-v5, Hopper-v5, Walker2d-v5): the history GRU reads each observed
+# dimension divided by max(1, its running RMS), since their raw joint velocities saturate its gates (docs/design.md,
+# "The GRU's input brought to unit scale"). On HalfCheetah-v5 (tuning seeds 100 and 101) it took MVRL from 63% to
+# 92% of TD3; on HalfCheetahNoVel-v5 it lost, so the partially observed tasks and MVRL's default read them raw.
 HalfCheetah-v5:
   <<: *mujoco-defaults
+  policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True)"
 
 HalfCheetahNoVel-v5:
   <<: *mujoco-defaults
@@ -35,6 +40,7 @@ HalfCheetahMissing-v5:
 
 Hopper-v5:
   <<: *mujoco-defaults
+  policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True)"
 
 HopperNoVel-v5:
   <<: *mujoco-defaults
@@ -53,6 +59,7 @@ HopperMissing-v5:
 
 Walker2d-v5:
   <<: *mujoco-defaults
+  policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True)"
 
 Walker2dNoVel-v5:
   <<: *mujoco-defaults

@@ -422,6 +422,27 @@ def test_history_unit_scale_transforms_only_the_history_input(counting_env_fn, t
         assert th.equal(getattr(loaded.policy.history_scale, name), getattr(policy.history_scale, name)), name
 
 
+def test_unit_scale_changes_nothing_where_every_observation_is_small():
+    # PendulumNoVel-v1 observes (cos, sin, 0): no dimension can exceed unit scale, so training is the same, bit for bit
+    models = []
+    for unit_scale in (True, False):
+        model = MVRL(
+            "MlpMultiViewPolicy",
+            "PendulumNoVel-v1",
+            learning_starts=100,
+            buffer_size=1_000,
+            policy_kwargs={**SMALL_POLICY, "history_unit_scale": unit_scale},
+            seed=3,
+        )
+        models.append(model.learn(300))
+    scaled, plain = models
+    assert scaled.policy.history_scale.count.item() == 200 * scaled.batch_size
+    assert th.equal(scaled.policy.history_scale.scale(), th.ones(3))
+    plain_parameters = dict(plain.policy.named_parameters())
+    for name, parameter in scaled.policy.named_parameters():
+        assert th.equal(parameter, plain_parameters[name]), name
+
+
 @pytest.mark.parametrize(
     "settings, message",
     [

@@ -331,7 +331,11 @@ def test_mvrl_budget_matches_td3():
         assert mvrl[env_id]["learning_starts"] == td3[env_id]["learning_starts"] == 10_000
         assert history[env_id]["env_wrapper"] == [{"rl_zoo3.wrappers.HistoryWrapper": {"horizon": 15}}]
         if env_id != "PendulumNoVel-v1":
-            assert mvrl[env_id]["policy_kwargs"] == td3[env_id]["policy_kwargs"] == "dict(net_arch=[400, 300])"
+            assert td3[env_id]["policy_kwargs"] == "dict(net_arch=[400, 300])"
+            # The same MLP; the fully observed originals' history GRU reads their velocities brought to unit scale
+            fully_observed = env_id in ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
+            unit_scale = ", history_unit_scale=True" if fully_observed else ""
+            assert mvrl[env_id]["policy_kwargs"] == f"dict(net_arch=[400, 300]{unit_scale})"
             assert (mvrl[env_id]["noise_type"], mvrl[env_id]["noise_std"]) == (
                 td3[env_id]["noise_type"],
                 td3[env_id]["noise_std"],
