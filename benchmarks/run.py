@@ -150,7 +150,7 @@ PUBLISHED: dict[str, Any] = {
     "learning_rate": 3e-4,
     "history_learning_rate": None,
     "cluster_sample_ratio": PAPER_CLUSTER_SAMPLE_RATIO,
-    "policy_kwargs": {"history_gain": 1.0},
+    "policy_kwargs": {"history_gain": 1.0, "history_unit_scale": False},
 }
 # The fix for the regret on fully observed tasks, the default from commit 34e5eed to 48d4c2a: the heads at TD3's
 # rate, the history encoder slower, its features starting near closed. It lost on the partially observed task
@@ -158,7 +158,7 @@ REGRET_FIX: dict[str, Any] = {
     "learning_rate": 1e-3,
     "history_learning_rate": 1e-4,
     "cluster_sample_ratio": PAPER_CLUSTER_SAMPLE_RATIO,
-    "policy_kwargs": {"history_gain": 0.1},
+    "policy_kwargs": {"history_gain": 0.1, "history_unit_scale": False},
 }
 
 
@@ -450,6 +450,8 @@ def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) ->
 
 
 RUNNING = ".running"
+# Policy settings that did not exist when some runs were recorded, and what those runs had instead
+IMPLICIT_BEFORE: dict[str, Any] = {"history_unit_scale": False}
 
 
 def status(job: Job, results: Path) -> str:
@@ -462,8 +464,14 @@ def status(job: Job, results: Path) -> str:
     if not run_file.exists():
         return "todo"
     record = json.loads(run_file.read_text())
+    recorded = record["hyperparams"]
+    job_policy_kwargs = job.hyperparams.get("policy_kwargs", {})
+    implicit = {key: value for key, value in IMPLICIT_BEFORE.items() if key in job_policy_kwargs}
+    if implicit:
+        # A record made before these settings existed had them at their value of then
+        recorded = {**recorded, "policy_kwargs": {**implicit, **recorded.get("policy_kwargs", {})}}
     # Compared as JSON, the form the record was written in (tuples become lists)
-    same = record["steps"] == job.steps and record["hyperparams"] == json.loads(json.dumps(job.hyperparams))
+    same = record["steps"] == job.steps and recorded == json.loads(json.dumps(job.hyperparams))
     return "done" if same else "differs"
 
 

@@ -1,16 +1,19 @@
 """The benchmark runner: its suites, the hyperparameters it passes to train.py, resuming, and the Ray backend."""
 
+import ast
 import inspect
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
 
 from sb3_mvrl import MVRL
+from sb3_mvrl.mvrl.policies import MultiViewPolicy
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
@@ -87,6 +90,38 @@ def test_dry_run_lists_what_is_done(tmp_path: Path):
     filters = ["--only", "td3", "--envs", "HalfCheetah*", "--seeds", "2"]
     output = subprocess.run(command + filters, capture_output=True, text=True, check=True).stdout
     assert output.splitlines() == ["todo  td3/HalfCheetahNoVel-v5_2  100000 steps  ", "0 of 1 done"]
+
+
+def test_tuning_variants_keep_their_settings_whatever_the_file_sets():
+    # mvrl.yml turns history_unit_scale on for HalfCheetah-v5: a tuning variant that does not ask for it must not get it
+    for job in run.suite_jobs("tuning"):
+        if job.algo != "mvrl":
+            continue
+        arguments = run.hyperparams_arguments(job)
+        policy_kwargs = ast.literal_eval(next(a for a in arguments if a.startswith("policy_kwargs:")).split(":", 1)[1])
+        assert policy_kwargs["history_unit_scale"] is job.name.endswith("unit_scale"), job.name
+        if job.env == "HalfCheetah-v5" and job.seed == 100:
+            # Each variant builds with what it is given (symlog and unit scale together would raise)
+            env = gym.make(job.env)
+            MultiViewPolicy(env.observation_space, env.action_space, lambda _: 1e-3, **policy_kwargs)
+            env.close()
+
+
+def test_a_record_from_before_a_setting_existed_matches_its_value_of_then(tmp_path: Path):
+    job = next(job for job in run.suite_jobs("tuning") if job.name == "cheetah_v0")
+    assert job.hyperparams["policy_kwargs"]["history_unit_scale"] is False
+    (tmp_path / job.folder).mkdir(parents=True)
+    old = {**job.hyperparams, "policy_kwargs": {"history_gain": 1.0}}
+    for recorded, expected in ((old, "done"), ({**old, "policy_kwargs": {"history_gain": 0.1}}, "differs")):
+        (tmp_path / job.folder / "run.json").write_text(json.dumps({"steps": job.steps, "hyperparams": recorded}))
+        assert run.status(job, tmp_path) == expected
+    # A job that does not name the setting follows the default: a record without it is not changed into one with it
+    ablation = next(job for job in run.suite_jobs("ablation") if job.name == "mvrl_no_future")
+    assert "history_unit_scale" not in ablation.hyperparams["policy_kwargs"]
+    (tmp_path / ablation.folder).mkdir(parents=True)
+    record = {"steps": ablation.steps, "hyperparams": ablation.hyperparams}
+    (tmp_path / ablation.folder / "run.json").write_text(json.dumps(record))
+    assert run.status(ablation, tmp_path) == "done"
 
 
 def test_a_job_is_claimed_by_one_process_at_a_time(tmp_path: Path):

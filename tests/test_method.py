@@ -393,7 +393,8 @@ def test_history_unit_scale_transforms_only_the_history_input(counting_env_fn, t
     rng = np.random.default_rng(0)
     for _ in range(300):
         obs, action = rng.normal(size=3) * [0.5, 20.0, 1.0], rng.uniform(-1, 1, size=2)
-        add(model, obs, obs, action, 0.0, True)
+        # Episodes go on, so that the windows the GRU reads in train() hold real (scaled) steps, not padding only
+        add(model, obs, obs, action, 0.0, False)
     model.train(gradient_steps=6, batch_size=32)
     assert policy.history_scale.count.item() == 6 * 32
     divisor = policy.history_scale.scale()
@@ -424,6 +425,7 @@ def test_history_unit_scale_transforms_only_the_history_input(counting_env_fn, t
 
 def test_unit_scale_changes_nothing_where_every_observation_is_small():
     # PendulumNoVel-v1 observes (cos, sin, 0): no dimension can exceed unit scale, so training is the same, bit for bit
+    # (that the scale does act on larger inputs is test_history_unit_scale_transforms_only_the_history_input's part)
     models = []
     for unit_scale in (True, False):
         model = MVRL(

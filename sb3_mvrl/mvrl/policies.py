@@ -54,7 +54,8 @@ def future_loss(prediction: th.Tensor, next_observations: th.Tensor, rewards: th
 class RunningMoments(nn.Module):
     """
     Running mean and variance of a batch of vectors, per dimension, kept as buffers (saved and loaded with the
-    policy). Every batch weighs alike and the statistics never decay, as VecNormalize's do.
+    policy). Every sample weighs alike, whatever the size of its batch, and the statistics never decay, as
+    VecNormalize's do.
 
     :param dim: number of dimensions
     """
