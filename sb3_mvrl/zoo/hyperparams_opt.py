@@ -17,6 +17,12 @@ FUTURE_TARGETS = ("raw", "standardised", "symlog")
 # What the history GRU reads: the observations as they are, through symlog (history_symlog), or each dimension
 # divided by max(1, its running RMS) (history_unit_scale)
 HISTORY_INPUTS = ("raw", "symlog", "unit_scale")
+# Each categorical: the bool param that trials stored before it held, the choice that bool meant, and the policy
+# kwarg that each choice other than "raw" turns on
+CHOICES: dict[str, tuple[str, str, dict[str, str]]] = {
+    "history_input": ("history_symlog", "symlog", {"symlog": "history_symlog", "unit_scale": "history_unit_scale"}),
+    "future_targets": ("normalize_future", "standardised", {"standardised": "normalize_future", "symlog": "future_symlog"}),
+}
 
 
 def worker_name() -> str:
@@ -45,21 +51,13 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         "future_trains_present",
     )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
-    if "history_symlog" in hyperparams:
-        # A trial stored before the GRU's input became one categorical
-        hyperparams["history_input"] = "symlog" if hyperparams.pop("history_symlog") else "raw"
-    if "history_input" in hyperparams:
-        history_input = hyperparams.pop("history_input")
-        history_kwargs["history_symlog"] = history_input == "symlog"
-        history_kwargs["history_unit_scale"] = history_input == "unit_scale"
-    if "normalize_future" in hyperparams:
-        # A trial stored before the head's targets became one categorical
-        hyperparams["future_targets"] = "standardised" if hyperparams.pop("normalize_future") else "raw"
-    if "future_targets" in hyperparams:
-        # One choice of the head's targets: as they are, standardised, or the next observation through symlog
-        future_targets = hyperparams.pop("future_targets")
-        history_kwargs["normalize_future"] = future_targets == "standardised"
-        history_kwargs["future_symlog"] = future_targets == "symlog"
+    for name, (stored_before, stored_true, flags) in CHOICES.items():
+        if stored_before in hyperparams:
+            # A trial stored before the choice became one categorical holds a bool
+            hyperparams[name] = stored_true if hyperparams.pop(stored_before) else "raw"
+        if name in hyperparams:
+            choice = hyperparams.pop(name)
+            history_kwargs.update({kwarg: choice == value for value, kwarg in flags.items()})
     # Clustering on is the sampled cluster_sample_ratio; off leaves MVRL's default (0)
     hyperparams.pop("clustering", None)
     if "future_head" in hyperparams:
