@@ -19,8 +19,8 @@ default: &mujoco-defaults
 # dimension divided by max(1, its running RMS), since their raw joint velocities saturate its gates (docs/design.md,
 # "The GRU's input brought to unit scale"). On HalfCheetah-v5 (tuning seeds 100 and 101) it took MVRL from 63% to
 # 92% of TD3; on HalfCheetahNoVel-v5 it lost, so the partially observed tasks and MVRL's default read them raw.
-# Hopper-v5 and Walker2d-v5 get it on the same grounds without a tuning run of their own: provisional until the
-# benchmark's no-regret runs on them.
+# Hopper-v5 and Walker2d-v5 get it on the same grounds without a tuning run of their own; on Hopper-v5 the benchmark's
+# no-regret runs (seeds 1 to 3) ended at 183% of TD3 with it. Walker2d-v5's stays provisional until its runs.
 HalfCheetah-v5:
   <<: *mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True)"
