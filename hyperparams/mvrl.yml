@@ -20,7 +20,8 @@ default: &mujoco-defaults
 # "The GRU's input brought to unit scale"). On HalfCheetah-v5 (tuning seeds 100 and 101) it took MVRL from 63% to
 # 92% of TD3; on HalfCheetahNoVel-v5 it lost, so the partially observed tasks and MVRL's default read them raw.
 # Hopper-v5 and Walker2d-v5 get it on the same grounds without a tuning run of their own; on Hopper-v5 the benchmark's
-# no-regret runs (seeds 1 to 3) ended at 183% of TD3 with it. Walker2d-v5's stays provisional until its runs.
+# no-regret runs (seeds 1 to 3) ended at 183% of TD3 with it, on Walker2d-v5 at 536% (against a TD3 that has not
+# learned to walk at 1e5 steps).
 HalfCheetah-v5:
   <<: *mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True)"
