@@ -503,11 +503,14 @@ def claim(job: Job, results: Path) -> bool:
     :return: False when another live process holds the job, or has finished it meanwhile
     """
     out = results / job.folder
-    out.mkdir(parents=True, exist_ok=True)
     lock = out / RUNNING
-    for _ in range(2):
+    for _ in range(10):
         try:
+            out.mkdir(parents=True, exist_ok=True)
             descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileNotFoundError:
+            # A failed job's release, in this process or another, removed an empty folder above this one meanwhile
+            continue
         except FileExistsError:
             if _holder_alive(lock):
                 return False
@@ -520,7 +523,7 @@ def claim(job: Job, results: Path) -> bool:
             release(job, results)
             return False
         return True
-    return False
+    raise RuntimeError(f"could not claim {job.folder}: its folder kept vanishing or its stale claim kept coming back")
 
 
 def release(job: Job, results: Path) -> None:

@@ -145,6 +145,25 @@ def test_a_job_is_claimed_by_one_process_at_a_time(tmp_path: Path):
     assert not run.claim(job, tmp_path) and not (tmp_path / job.folder / run.RUNNING).exists()
 
 
+def test_a_claim_survives_a_release_that_removes_its_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    job, other = run.suite_jobs("smoke")[:2]
+    real_open = run.os.open
+    raced = []
+
+    def open_after_a_release(path, *args, **kwargs):
+        if not raced:
+            # Between the claim's mkdir and its open, another job's release removes the folders it left empty
+            raced.append(path)
+            run.release(other, tmp_path)
+            run.release(job, tmp_path)
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(run.os, "open", open_after_a_release)
+    assert run.claim(job, tmp_path)
+    assert raced == [tmp_path / job.folder / run.RUNNING]
+    assert (tmp_path / job.folder / run.RUNNING).read_text() == f"{run.socket.gethostname()} {run.os.getpid()}\n"
+
+
 def test_run_local_counts_any_failure_and_gives_the_job_back(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     def broken(job: run.Job, logs: Path, threads: int = 1, root: Path | None = None) -> run.JobResult:
         raise KeyError("_n_clusterings")
