@@ -162,7 +162,9 @@ def plot_task(env: str, runs_by_name: dict[str, list[Run]], path: Path) -> None:
         length = min(len(run.returns) for run in runs)
         returns = np.stack([run.returns[:length] for run in runs])
         steps = runs[0].timesteps[:length]
-        mean, std = returns.mean(axis=0), returns.std(axis=0)
+        # The band is the tables' ± (the sample std across seeds), none for one seed
+        mean = returns.mean(axis=0)
+        std = returns.std(axis=0, ddof=1) if len(runs) > 1 else np.zeros_like(mean)
         (line,) = axis.plot(steps, mean, label=f"{name} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")
         axis.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
     axis.set(title=env, xlabel="environment steps", ylabel="evaluation return")

@@ -9,7 +9,8 @@ wall time, final and last-5 returns, and for MVRL how many times it clustered) i
 ``benchmarks/results/<suite>/<variant>/<env_id>_<seed>/``). A job whose ``run.json`` exists is skipped, so a suite
 can be run over several sittings; ``--dry-run`` lists the jobs and what is done. A ``run.json`` that recorded other
 steps or settings than the job's today is listed as ``differs`` and kept, not rerun, unless ``--rerun-differing``.
-A job being run holds a ``.running`` file in its results folder, so that two sittings never run the same job.
+A job being run holds a ``.running`` file in its results folder, locked (``flock``) as long as its ``run.py``
+lives, so that two sittings on this machine never run the same job and a stopped one's jobs are taken over.
 
 Jobs run as local subprocesses, ``--jobs`` at a time, or with ``--backend ray`` as Ray tasks of one CPU each,
 on a local Ray instance or on the cluster at ``--address``; either way the results come back to this
@@ -24,6 +25,7 @@ machine's results folder.
 import argparse
 import ast
 import contextlib
+import fcntl
 import fnmatch
 import json
 import os
@@ -416,11 +418,11 @@ def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) ->
         *("--num-threads", str(threads), "-f", str(log_folder), "--log-interval", "-1"),
         *hyperparams_arguments(job),
     ]
-    start = time.time()
+    start = time.monotonic()
     completed = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root)
     if completed.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{completed.stderr[-3000:]}")
-    seconds = time.time() - start
+    seconds = time.monotonic() - start
     (run_folder,) = log_folder.glob(f"{job.algo}/{job.env}_*")
     files = {
         "evaluations.npz": (run_folder / "evaluations.npz").read_bytes(),
@@ -475,28 +477,15 @@ def status(job: Job, results: Path) -> str:
     return "done" if same else "differs"
 
 
-def _holder_alive(lock: Path) -> bool:
-    """Whether the process that wrote ``lock`` still runs (assumed so when that cannot be told from here)."""
-    try:
-        host, pid = lock.read_text().split()
-    except (OSError, ValueError):
-        # Gone, or being written this instant
-        return lock.exists()
-    if host != socket.gethostname():
-        return True
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+# The claims this process holds: each ``.running`` file's path and its open, locked descriptor
+_claims: dict[Path, int] = {}
 
 
 def claim(job: Job, results: Path) -> bool:
     """
-    Take a job for this process, by creating its ``.running`` file; a file left by a process that has ended on this
-    machine is taken over.
+    Take a job for this process: create its ``.running`` file and hold an exclusive ``flock`` on it until
+    :func:`release`. The kernel drops the lock when the process ends, however it ends, so a file left by a stopped
+    process is taken over, and a live holder (another thread or ``run.py`` on this machine) is never.
 
     :param job: the job
     :param results: the results root
@@ -507,29 +496,47 @@ def claim(job: Job, results: Path) -> bool:
     for _ in range(10):
         try:
             out.mkdir(parents=True, exist_ok=True)
-            descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            descriptor = os.open(lock, os.O_CREAT | os.O_WRONLY)
         except FileNotFoundError:
             # A failed job's release, in this process or another, removed an empty folder above this one meanwhile
             continue
-        except FileExistsError:
-            if _holder_alive(lock):
-                return False
-            lock.unlink(missing_ok=True)
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(descriptor)
+            return False
+        try:
+            same_file = os.stat(lock).st_ino == os.fstat(descriptor).st_ino
+        except FileNotFoundError:
+            same_file = False
+        if not same_file:
+            # Its holder released it (unlinked, then unlocked) between this open and this lock: open the path again
+            os.close(descriptor)
             continue
-        with os.fdopen(descriptor, "w") as file:
-            file.write(f"{socket.gethostname()} {os.getpid()}\n")
+        # Who holds it, for a person looking at the folder; the lock, not this text, is what counts
+        os.ftruncate(descriptor, 0)
+        os.write(descriptor, f"{socket.gethostname()} {os.getpid()}\n".encode())
+        _claims[lock] = descriptor
         if status(job, results) == "done":
             # Another sitting finished it since this one listed its jobs
             release(job, results)
             return False
         return True
-    raise RuntimeError(f"could not claim {job.folder}: its folder kept vanishing or its stale claim kept coming back")
+    raise RuntimeError(f"could not claim {job.folder}: its folder or its .running file kept vanishing")
 
 
 def release(job: Job, results: Path) -> None:
-    """Give a claimed job back; the folders that its claim made and that stay empty (the job failed) go too."""
+    """
+    Give back a job that this process claimed (nothing happens for one it does not hold); the folders that its
+    claim made and that stay empty (the job failed) go too.
+    """
     out = results / job.folder
+    descriptor = _claims.pop(out / RUNNING, None)
+    if descriptor is None:
+        return
+    # Unlinked while still locked, so that a claim racing with this one sees another file and opens the path again
     (out / RUNNING).unlink(missing_ok=True)
+    os.close(descriptor)
     # rmdir stops at the first folder that holds something
     with contextlib.suppress(OSError):
         while out != results:
@@ -548,7 +555,10 @@ def write_result(result: JobResult, results: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for name, content in result.files.items():
         (out / name).write_bytes(content)
-    (out / "run.json").write_text(json.dumps(result.record, indent=1) + "\n")
+    # Through a rename, so that a reader (a status check, report.py) never sees half a file
+    partial = out / "run.json.partial"
+    partial.write_text(json.dumps(result.record, indent=1) + "\n")
+    partial.replace(out / "run.json")
 
 
 def report(result: JobResult) -> None:
@@ -568,10 +578,10 @@ def run_local(jobs: list[Job], results: Path, logs: Path, n_jobs: int, threads: 
     """
 
     def run_one(job: Job) -> bool:
-        if not claim(job, results):
-            print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
-            return True
         try:
+            if not claim(job, results):
+                print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
+                return True
             result = run_job(job, logs, threads)
             write_result(result, results)
         except Exception as error:
@@ -609,12 +619,15 @@ def run_ray(jobs: list[Job], results: Path, logs: Path, threads: int, address: s
             address=address,
             runtime_env={"working_dir": str(ROOT), "excludes": excludes, "env_vars": {"PYTHONPATH": "benchmarks"}},
         )
-    claimed = [job for job in jobs if claim(job, results)]
-    for job in [job for job in jobs if job not in claimed]:
-        print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
-    # Workers on a cluster have the checkout without its .git: the commit is this one's
-    driver_commit = commit(ROOT)
+    claimed: list[Job] = []
     try:
+        for job in jobs:
+            if claim(job, results):
+                claimed.append(job)
+            else:
+                print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
+        # Workers on a cluster have the checkout without its .git: the commit is this one's
+        driver_commit = commit(ROOT)
         # On a cluster, workers run the checkout that Ray unpacked in their working directory
         task = ray.remote(num_cpus=1)(run_job)
         root = None if address is None else Path(".")
@@ -636,7 +649,7 @@ def run_ray(jobs: list[Job], results: Path, logs: Path, threads: int, address: s
             report(result)
         return failed
     finally:
-        # The jobs that did not come back (an interrupt, a lost cluster) are given back too
+        # The jobs that did not come back (an interrupt, a lost cluster) are given back too; the others already are
         for job in claimed:
             release(job, results)
         ray.shutdown()

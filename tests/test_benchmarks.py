@@ -3,6 +3,7 @@
 import ast
 import inspect
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -145,23 +146,79 @@ def test_a_job_is_claimed_by_one_process_at_a_time(tmp_path: Path):
     assert not run.claim(job, tmp_path) and not (tmp_path / job.folder / run.RUNNING).exists()
 
 
-def test_a_claim_survives_a_release_that_removes_its_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    job, other = run.suite_jobs("smoke")[:2]
-    real_open = run.os.open
-    raced = []
+# A process that holds a .running file's lock until its stdin closes, as a live run.py does
+HOLD_LOCK = "import fcntl, os, sys; fd = os.open(sys.argv[1], os.O_CREAT | os.O_WRONLY); fcntl.flock(fd, fcntl.LOCK_EX); "
+HOLD_LOCK += "print('locked', flush=True); sys.stdin.read()"
 
-    def open_after_a_release(path, *args, **kwargs):
-        if not raced:
-            # Between the claim's mkdir and its open, another job's release removes the folders it left empty
-            raced.append(path)
-            run.release(other, tmp_path)
-            run.release(job, tmp_path)
-        return real_open(path, *args, **kwargs)
 
-    monkeypatch.setattr(run.os, "open", open_after_a_release)
+def test_a_claim_held_by_another_process_is_refused_and_left_alone(tmp_path: Path):
+    job = run.suite_jobs("smoke")[0]
+    lock = tmp_path / job.folder / run.RUNNING
+    lock.parent.mkdir(parents=True)
+    # Another run.py holds the job: it keeps the .running file locked until its stdin closes
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD_LOCK, str(lock)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline() == "locked\n"
+        assert not run.claim(job, tmp_path)
+        # This process does not hold it, so giving it back does nothing
+        run.release(job, tmp_path)
+        assert lock.exists()
+        assert not run.claim(job, tmp_path)
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=60)
+    # Its holder has ended: the job is taken over, and written down as this process's
     assert run.claim(job, tmp_path)
-    assert raced == [tmp_path / job.folder / run.RUNNING]
-    assert (tmp_path / job.folder / run.RUNNING).read_text() == f"{run.socket.gethostname()} {run.os.getpid()}\n"
+    assert lock.read_text() == f"{run.socket.gethostname()} {run.os.getpid()}\n"
+    run.release(job, tmp_path)
+    assert not (tmp_path / "smoke").exists()
+    # An empty file (its writer stopped before writing who it was) is taken over too
+    lock.parent.mkdir(parents=True)
+    lock.touch()
+    assert run.claim(job, tmp_path)
+    run.release(job, tmp_path)
+
+
+def test_a_claim_survives_a_release_that_removes_its_folders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    job = run.suite_jobs("smoke")[0]
+    real_mkdir = os.mkdir
+    removed = []
+
+    def mkdir_beside_a_release(path, *args, **kwargs):
+        real_mkdir(path, *args, **kwargs)
+        if not removed and Path(path) != tmp_path / job.folder:
+            # Another job's release removes this folder, empty, right after it is made: the next mkdir in it fails
+            removed.append(Path(path))
+            os.rmdir(path)
+
+    monkeypatch.setattr(os, "mkdir", mkdir_beside_a_release)
+    assert run.claim(job, tmp_path)
+    assert removed == [tmp_path / "smoke"]
+    assert (tmp_path / job.folder / run.RUNNING).exists()
+    run.release(job, tmp_path)
+
+
+def test_a_claim_racing_with_a_release_locks_the_file_in_place(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    job = run.suite_jobs("smoke")[0]
+    lock = tmp_path / job.folder / run.RUNNING
+    real_flock = run.fcntl.flock
+    locked = []
+
+    def flock_after_a_release(descriptor: int, operation: int) -> None:
+        if not locked:
+            # The holder gives the job back between this claim's open and its lock: the opened file is gone
+            lock.unlink()
+        locked.append(os.fstat(descriptor).st_ino)
+        real_flock(descriptor, operation)
+
+    monkeypatch.setattr(run.fcntl, "flock", flock_after_a_release)
+    assert run.claim(job, tmp_path)
+    # The first lock was on the unlinked file; the claim opened the path again and holds the file that is there
+    assert len(locked) == 2 and locked[1] == lock.stat().st_ino
+    run.release(job, tmp_path)
+    assert not lock.exists()
 
 
 def test_run_local_counts_any_failure_and_gives_the_job_back(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
@@ -177,6 +234,8 @@ def test_run_local_counts_any_failure_and_gives_the_job_back(tmp_path: Path, mon
 def test_ray_backend_runs_a_suite(tmp_path: Path):
     pytest.importorskip("ray")
     jobs = run.suite_jobs("smoke")
+    # The commit before the runs: what the records must hold, whatever happens to the checkout meanwhile
+    driver_commit = run.commit(run.ROOT)
     failed = run.run_ray(jobs, tmp_path / "results", tmp_path / "logs", threads=1, address=None, n_cpus=2)
     assert failed == 0
     for job in jobs:
@@ -187,7 +246,7 @@ def test_ray_backend_runs_a_suite(tmp_path: Path):
         assert record["final"] == pytest.approx(evaluations["results"][-1].mean())
         assert (record["algo"], record["seed"], record["steps"], record["threads"]) == (job.algo, 1, 400, 1)
         # The commit is the driver's (a cluster's workers have no .git), and the job's claim is given back
-        assert record["commit"] == run.commit(run.ROOT) and not (folder / run.RUNNING).exists()
+        assert record["commit"] == driver_commit and not (folder / run.RUNNING).exists()
         # MVRL's record says how often it clustered: never by default, every 40 steps with clustering on
         assert record.get("n_clusterings") == {"td3": None, "mvrl": 0, "mvrl_clustering": 10}[job.name or job.algo]
         config = dict(yaml.load((folder / "config.yml").read_text(), Loader=yaml.UnsafeLoader))

@@ -34,7 +34,8 @@ def small_mvrl(env, history_length: int = 3, policy_kwargs: dict | None = None, 
 
 def imbalanced_labels(n: int) -> np.ndarray:
     # 80% / 15% / 5%: a uniform batch is far from balanced
-    return np.repeat([0, 1, 2], [int(0.8 * n), int(0.15 * n), n - int(0.8 * n) - int(0.15 * n)])[np.random.permutation(n)]
+    labels = np.repeat([0, 1, 2], [int(0.8 * n), int(0.15 * n), n - int(0.8 * n) - int(0.15 * n)])
+    return labels[np.random.default_rng(n).permutation(n)]
 
 
 def batch_clusters(buffer: MultiViewReplayBuffer, batch_size: int) -> np.ndarray:

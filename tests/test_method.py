@@ -435,6 +435,8 @@ def test_unit_scale_changes_nothing_where_every_observation_is_small():
             buffer_size=1_000,
             policy_kwargs={**SMALL_POLICY, "history_unit_scale": unit_scale},
             seed=3,
+            # Bit-identical runs: CUDA's GRU kernels are not deterministic
+            device="cpu",
         )
         models.append(model.learn(300))
     scaled, plain = models

@@ -50,7 +50,11 @@ def _rl_zoo_imported_here() -> Iterator[None]:
         module.TimeLimit = time_limit
 
 
-def run(*args: str, timeout: float = 180) -> str:
+# Seconds a subprocess may take: each takes seconds alone, but a CI machine may be busy
+TIMEOUT = 900
+
+
+def run(*args: str, timeout: float = TIMEOUT) -> str:
     """Run ``python ARGS`` from the repository root, as a user would, and return its output."""
     env = {**os.environ, "MPLBACKEND": "Agg"}
     result = subprocess.run(
@@ -86,10 +90,15 @@ def zoo_logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
             )
             for algo, entry in entries.items()
         }
-        for algo, process in processes.items():
-            output, _ = process.communicate(timeout=180)
-            assert process.returncode == 0, f"training {algo} failed:\n{output[-4000:]}"
-            assert f"Loading hyperparameters from: {HYPERPARAMS / f'{algo}.yml'}" in output
+        try:
+            for algo, process in processes.items():
+                output, _ = process.communicate(timeout=TIMEOUT)
+                assert process.returncode == 0, f"training {algo} failed:\n{output[-4000:]}"
+                assert f"Loading hyperparameters from: {HYPERPARAMS / f'{algo}.yml'}" in output
+        finally:
+            # A failure leaves no training behind
+            for process in processes.values():
+                process.kill()
     return log_folder
 
 
@@ -192,9 +201,13 @@ def test_optimize_workers_share_journal_study(tmp_path: Path):
         )
         for seed in (1, 2)
     ]
-    for worker in workers:
-        output, _ = worker.communicate(timeout=300)
-        assert worker.returncode == 0, output[-4000:]
+    try:
+        for worker in workers:
+            output, _ = worker.communicate(timeout=TIMEOUT)
+            assert worker.returncode == 0, output[-4000:]
+    finally:
+        for worker in workers:
+            worker.kill()
 
     study = optuna.load_study(
         study_name="shared",
