@@ -279,13 +279,18 @@ def tuning_table(results: Path) -> str:
     for (env, steps), named in sorted(by_task(load_runs(results / "tuning")).items()):
         # Variants ran on different numbers of seeds: they are ranked on the seeds they all have
         common = sorted(set.intersection(*({run.record["seed"] for run in runs} for runs in named.values())))
+        # With no seed that every variant has, each is ranked on its own seeds
         common_final = {
-            name: float(np.mean([run.returns[-1] for run in runs if run.record["seed"] in common]))
+            name: float(np.mean([run.returns[-1] for run in runs if not common or run.record["seed"] in common]))
             for name, runs in named.items()
         }
+        ranking = (
+            f"the seeds every variant has ({', '.join(map(str, common))})"
+            if common
+            else "each variant's own seeds (no seed is common to all)"
+        )
         lines += [
-            f"{env}, {steps:,} steps, ranked by the final return over the seeds every variant has"
-            f" ({', '.join(map(str, common))}):",
+            f"{env}, {steps:,} steps, ranked by the final return over {ranking}:",
             "",
             "| variant | settings passed | commit | final return per seed | final, mean over those seeds | final, mean "
             "| mean of the last 5 evaluations |",

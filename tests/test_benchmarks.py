@@ -326,6 +326,12 @@ def test_tuning_table_replaces_only_between_markers(tmp_path: Path):
     assert "ranked by the final return over the seeds every variant has (10):" in text
     assert text.index("| new |") < text.index("| third |") < text.index("| v0 |")
     assert "| v0 | `{}` | abc1234 | 10: -300, 11: -200 | -300 | -250 | -550 |" in text
+    # Variants that share no seed are each ranked on their own
+    fake_run(results, "tuning/v0", "HopperNoVel-v5", 100, [0.0, 300.0], name="v0")
+    fake_run(results, "tuning/new", "HopperNoVel-v5", 101, [0.0, 500.0], name="new")
+    table = report.tuning_table(results).split("HopperNoVel-v5")[1]
+    assert "ranked by the final return over each variant's own seeds (no seed is common to all):" in table
+    assert table.index("| new |") < table.index("| v0 |") and "| v0 | `{}` | abc1234 | 100: 300 | 300 | 300 |" in table
 
 
 @pytest.mark.parametrize("page, marker", [("benchmarks.md", "report"), ("design.md", "tuning")])
