@@ -485,7 +485,7 @@ def claim(job: Job, results: Path) -> bool:
     """
     Take a job for this process: create its ``.running`` file and hold an exclusive ``flock`` on it until
     :func:`release`. The kernel drops the lock when the process ends, however it ends, so a file left by a stopped
-    process is taken over, and a live holder (another thread or ``run.py`` on this machine) is never.
+    process is taken over, and one held by a live process (another thread or ``run.py`` on this machine) never is.
 
     :param job: the job
     :param results: the results root
@@ -517,7 +517,12 @@ def claim(job: Job, results: Path) -> bool:
         os.ftruncate(descriptor, 0)
         os.write(descriptor, f"{socket.gethostname()} {os.getpid()}\n".encode())
         _claims[lock] = descriptor
-        if status(job, results) == "done":
+        try:
+            finished = status(job, results) == "done"
+        except BaseException:
+            release(job, results)
+            raise
+        if finished:
             # Another sitting finished it since this one listed its jobs
             release(job, results)
             return False

@@ -221,6 +221,18 @@ def test_a_claim_racing_with_a_release_locks_the_file_in_place(tmp_path: Path, m
     assert not lock.exists()
 
 
+def test_a_claim_that_fails_is_given_back_and_counted(tmp_path: Path):
+    job = run.suite_jobs("smoke")[0]
+    (tmp_path / job.folder).mkdir(parents=True)
+    (tmp_path / job.folder / "run.json").write_text('{"steps": 4')
+    with pytest.raises(json.JSONDecodeError):
+        run.claim(job, tmp_path)
+    assert not (tmp_path / job.folder / run.RUNNING).exists()
+    # run_local reports it as a failed job instead of stopping
+    assert run.run_local([job], tmp_path, tmp_path / "logs", n_jobs=1, threads=1) == 1
+    assert not (tmp_path / job.folder / run.RUNNING).exists()
+
+
 def test_run_local_counts_any_failure_and_gives_the_job_back(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     def broken(job: run.Job, logs: Path, threads: int = 1, root: Path | None = None) -> run.JobResult:
         raise KeyError("_n_clusterings")
