@@ -54,6 +54,15 @@ def _rl_zoo_imported_here() -> Iterator[None]:
 TIMEOUT = 900
 
 
+def outputs_of(processes: list[subprocess.Popen]) -> list[str]:
+    """Wait for each process and return its output; on any failure none is left running."""
+    try:
+        return [process.communicate(timeout=TIMEOUT)[0] for process in processes]
+    finally:
+        for process in processes:
+            process.kill()
+
+
 def run(*args: str, timeout: float = TIMEOUT) -> str:
     """Run ``python ARGS`` from the repository root, as a user would, and return its output."""
     env = {**os.environ, "MPLBACKEND": "Agg"}
@@ -90,15 +99,9 @@ def zoo_logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
             )
             for algo, entry in entries.items()
         }
-        try:
-            for algo, process in processes.items():
-                output, _ = process.communicate(timeout=TIMEOUT)
-                assert process.returncode == 0, f"training {algo} failed:\n{output[-4000:]}"
-                assert f"Loading hyperparameters from: {HYPERPARAMS / f'{algo}.yml'}" in output
-        finally:
-            # A failure leaves no training behind
-            for process in processes.values():
-                process.kill()
+        for (algo, process), output in zip(processes.items(), outputs_of(list(processes.values())), strict=True):
+            assert process.returncode == 0, f"training {algo} failed:\n{output[-4000:]}"
+            assert f"Loading hyperparameters from: {HYPERPARAMS / f'{algo}.yml'}" in output
     return log_folder
 
 
@@ -201,13 +204,8 @@ def test_optimize_workers_share_journal_study(tmp_path: Path):
         )
         for seed in (1, 2)
     ]
-    try:
-        for worker in workers:
-            output, _ = worker.communicate(timeout=TIMEOUT)
-            assert worker.returncode == 0, output[-4000:]
-    finally:
-        for worker in workers:
-            worker.kill()
+    for worker, output in zip(workers, outputs_of(workers), strict=True):
+        assert worker.returncode == 0, output[-4000:]
 
     study = optuna.load_study(
         study_name="shared",
