@@ -2,8 +2,8 @@
 Rebuild the benchmark report from the results files of ``benchmarks/run.py`` alone.
 
 - ``python benchmarks/report.py benchmarks``: the suites' results in ``docs/benchmarks.md``, between its
-  ``report:begin`` and ``report:end`` markers, and a learning-curve PNG per task beside it, from the ``quick``,
-  ``mujoco`` and ``ablation`` results (``results/<algo>/<env>_<seed>/`` and ``results/ablation/...``).
+  ``report:begin`` and ``report:end`` markers, and a learning-curve PNG per task and per ablated task beside it, from
+  the ``quick``, ``mujoco`` and ``ablation`` results (``results/<algo>/<env>_<seed>/`` and ``results/ablation/...``).
 - ``python benchmarks/report.py tuning``: the tuning table (``results/tuning/...``), written into
   ``docs/design.md`` between its ``tuning:begin`` and ``tuning:end`` markers.
 """
@@ -73,8 +73,8 @@ def by_task(runs: list[Run]) -> dict[tuple[str, int], dict[str, list[Run]]]:
 
 
 def sort_names(names: list[str]) -> list[str]:
-    """The algorithms in ``ORDER``, then the others (variants) alphabetically."""
-    return sorted(names, key=lambda name: (ORDER.index(name) if name in ORDER else len(ORDER), name))
+    """The algorithms in ``ORDER``, the others (variants) alphabetically, and the oracle, the ceiling, last."""
+    return sorted(names, key=lambda name: (name == "oracle", ORDER.index(name) if name in ORDER else len(ORDER), name))
 
 
 def spread(values: np.ndarray) -> float:
@@ -143,11 +143,11 @@ def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> lis
     return lines
 
 
-def plot_task(env: str, runs_by_name: dict[str, list[Run]], path: Path) -> None:
+def plot_task(title: str, runs_by_name: dict[str, list[Run]], path: Path) -> None:
     """
     Learning curves: the mean evaluation return across seeds and a band of one std, one line per algorithm.
 
-    :param env: the task
+    :param title: the plot's title
     :param runs_by_name: its runs
     :param path: the PNG to write
     """
@@ -167,7 +167,7 @@ def plot_task(env: str, runs_by_name: dict[str, list[Run]], path: Path) -> None:
         std = returns.std(axis=0, ddof=1) if len(runs) > 1 else np.zeros_like(mean)
         (line,) = axis.plot(steps, mean, label=f"{name} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")
         axis.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-    axis.set(title=env, xlabel="environment steps", ylabel="evaluation return")
+    axis.set(title=title, xlabel="environment steps", ylabel="evaluation return")
     axis.legend(fontsize="small")
     axis.grid(alpha=0.3)
     figure.tight_layout()
@@ -181,20 +181,40 @@ def task_table(runs_by_name: dict[str, list[Run]], oracle: float | None) -> list
     :param oracle: the oracle's final mean on the fully observed original, if it was run
     :return: Markdown table lines
     """
+    # Without an oracle run there is no share to give: the column is left out rather than left empty
+    share_header = " share of the oracle |" if oracle else ""
     lines = [
-        "| algorithm | seeds | final, mean ± std | mean of the last 5 evaluations | s per 1k steps | share of the oracle |",
-        "|---|---|---|---|---|---|",
+        f"| algorithm | seeds | final, mean ± std | mean of the last 5 evaluations | s per 1k steps |{share_header}",
+        "|---|---|---|---|---|" + ("---|" if oracle else ""),
     ]
     for name in sort_names(list(runs_by_name)):
         runs = runs_by_name[name]
         row = summary(runs)
         seeds = ", ".join(str(run.record["seed"]) for run in runs)
-        share = f"{row['final'] / oracle:.2f}" if oracle else ""
+        share = f" {row['final'] / oracle:.2f} |" if oracle else ""
         lines.append(
             f"| {name} | {seeds} | {mean_std(row['final'], row['final_std'])} | {mean_std(row['last5'], row['last5_std'])} "
-            f"| {row['s_per_1k']:.1f} | {share} |"
+            f"| {row['s_per_1k']:.1f} |{share}"
         )
     return lines
+
+
+def task_section(heading: str, title: str, runs_by_name: dict[str, list[Run]], oracle: list[Run], image: Path) -> list[str]:
+    """
+    One task's table, rliable's rows (with 5 or more seeds) and learning-curve plot.
+
+    :param heading: the Markdown heading, ``#`` included
+    :param title: the plot's title and alternative text
+    :param runs_by_name: its runs, the oracle's excluded
+    :param oracle: the oracle's runs on the fully observed original (none if it was not run)
+    :param image: the PNG to write, beside the page
+    :return: Markdown lines
+    """
+    table_runs = {**runs_by_name, **({"oracle": oracle} if oracle else {})}
+    plot_task(title, table_runs, image)
+    rliable = iqm_rows(table_runs)
+    lines = [heading, "", *task_table(table_runs, summary(oracle)["final"] if oracle else None), ""]
+    return [*lines, *rliable, *([""] if rliable else []), f"![{title}]({image.name})", ""]
 
 
 def provenance(runs: list[Run]) -> list[str]:
@@ -245,13 +265,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         if env == base_env_id(env):
             continue
         oracle = groups.get((base_env_id(env), steps), {}).get("oracle", [])
-        table_runs = {**named, **({"oracle": oracle} if oracle else {})}
-        image = f"benchmarks_{env}.png"
-        plot_task(env, table_runs, docs / image)
-        oracle_final = summary(oracle)["final"] if oracle else None
-        rliable = iqm_rows(table_runs)
-        lines += [f"### {env}, {steps:,} steps", "", *task_table(table_runs, oracle_final), ""]
-        lines += [*rliable, *([""] if rliable else []), f"![{env}]({image})", ""]
+        lines += task_section(f"### {env}, {steps:,} steps", env, named, oracle, docs / f"benchmarks_{env}.png")
     no_regret = {
         key: named for key, named in groups.items() if key[0] == base_env_id(key[0]) and {"mvrl", "oracle"} <= set(named)
     }
@@ -264,7 +278,10 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         for (env, steps), named in sorted(by_task(ablation_runs).items()):
             suite_runs = groups.get((env, steps), {})
             references = {name: suite_runs[name] for name in ABLATION_REFERENCES if name in suite_runs}
-            lines += [f"#### {env}, {steps:,} steps", "", *task_table({**references, **named}, None), ""]
+            oracle = groups.get((base_env_id(env), steps), {}).get("oracle", [])
+            image = docs / f"benchmarks_ablation_{env}.png"
+            heading, title = f"#### {env}, {steps:,} steps", f"{env}: ablations"
+            lines += task_section(heading, title, {**references, **named}, oracle, image)
     return "\n".join(lines)
 
 

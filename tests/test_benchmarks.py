@@ -303,10 +303,15 @@ def test_report_pages(tmp_path: Path):
     assert "| oracle | 1, 2, 3, 4, 5 | 1000.0 ± 0.0 |" in page
     assert "\n#### HalfCheetah-v5, 20,000 steps\n" in page and "\n### HalfCheetah-v5," not in page
     assert "| mvrl | 1, 2, 3, 4, 5 | 900.0 ± 0.0 | 180.0 ± 0.0 | 2.0 | 0.90 |" in page
-    assert "| mvrl_no_future | 1, 2, 3, 4, 5 | 50.0 ± 0.0 |" in page
-    # The ablation table: the default, clustering on, then the variants
+    # The ablation table: the default, clustering on, then the variants and the oracle, with their shares of it
     ablation = page.split("## Ablations")[1]
     assert ablation.index("| mvrl | 1") < ablation.index("| mvrl_clustering | 1") < ablation.index("| mvrl_no_future |")
+    assert "| mvrl_no_future | 1, 2, 3, 4, 5 | 50.0 ± 0.0 | 50.0 ± 0.0 | 2.0 | 0.05 |" in ablation
+    assert ablation.index("| mvrl_no_future |") < ablation.index("| oracle | 1, 2, 3, 4, 5 | 1000.0 ± 0.0 |")
+    # and its own rliable rows and plot: MVRL's finals (100 to 500) are all above the variant's 50
+    assert "| mvrl_no_future | 50.0 [50.0, 50.0] | 1.00 [1.00, 1.00] |" in ablation
+    assert "![HalfCheetahNoVel-v5: ablations](benchmarks_ablation_HalfCheetahNoVel-v5.png)" in ablation
+    assert (docs / "benchmarks_ablation_HalfCheetahNoVel-v5.png").stat().st_size > 1000
     assert "| mvrl_clustering | 1, 2, 3, 4, 5 | 200.0 ± 0.0 | 40.0 ± 0.0 | 2.0 | 0.20 |" in page
     # rliable with 5 seeds: IQM, and MVRL's probability of improvement (over mvrl_clustering's 200: 0, 1/2, 1, 1, 1)
     rliable = page.split("P(MVRL > algorithm)")[1]
@@ -318,6 +323,11 @@ def test_report_pages(tmp_path: Path):
     assert "- torch threads per run: 1" in page and "- commits: abc1234" in page
     assert (docs / "benchmarks_HalfCheetahNoVel-v5.png").stat().st_size > 1000
     assert not (docs / "benchmarks_HalfCheetah-v5.png").exists()
+    # A task without an oracle run has no share column, rather than an empty one
+    fake_run(results, "td3", "PendulumNoVel-v1", 1, [-900.0, -300.0])
+    pendulum = report.benchmarks_page(results, docs).split("### PendulumNoVel-v1")[1].split("###")[0]
+    assert "| algorithm | seeds | final, mean ± std | mean of the last 5 evaluations | s per 1k steps |\n" in pendulum
+    assert "|---|---|---|---|---|\n| td3 | 1 | -300.0 | -600.0 | 2.0 |\n" in pendulum
 
 
 def test_tuning_table_replaces_only_between_markers(tmp_path: Path):
