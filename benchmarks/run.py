@@ -283,6 +283,10 @@ def tuning_jobs() -> list[Job]:
         for name, overrides in variants.items()
         for seed in (100, 101, *extra_seeds.get(name, ()))
     ]
+    # The oracle's TD3 at MVRL's learning rate and tau: how much of MVRL's lead on Walker2d-v5 (docs/benchmarks.md)
+    # those two settings alone give
+    walker = {"walker_td3": {}, "walker_td3_mvrl_rates": {"learning_rate": 3e-4, "tau": 0.02}}
+    jobs += [Job("td3", "Walker2d-v5", 100, MUJOCO_STEPS, name, overrides, "tuning") for name, overrides in walker.items()]
     return jobs + [
         Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
         for name, overrides in pendulum.items()
