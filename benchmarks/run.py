@@ -284,8 +284,8 @@ def tuning_jobs() -> list[Job]:
         for seed in (100, 101, *extra_seeds.get(name, ()))
     ]
     # The oracle's TD3 at MVRL's learning rate and tau: how much of MVRL's lead on Walker2d-v5 (docs/benchmarks.md)
-    # those two settings alone give
-    walker = {"walker_td3": {}, "walker_td3_mvrl_rates": {"learning_rate": 3e-4, "tau": 0.02}}
+    # those two settings alone give; beside TD3 at its own settings on the same seed
+    walker = {"walker_td3_mvrl_rates": {"learning_rate": 3e-4, "tau": 0.02}, "walker_td3": {}}
     jobs += [Job("td3", "Walker2d-v5", 100, MUJOCO_STEPS, name, overrides, "tuning") for name, overrides in walker.items()]
     return jobs + [
         Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
