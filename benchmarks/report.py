@@ -274,7 +274,8 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         for (env, steps), named in sorted(no_regret.items()):
             lines += [f"#### {env}, {steps:,} steps", "", *task_table(named, summary(named["oracle"])["final"]), ""]
     if ablation_runs:
-        lines += ["### Ablations", "", "MVRL with each view off in turn and with clustering on, beside the default.", ""]
+        intro = "MVRL with each view off in turn and with clustering on, beside the default and the oracle."
+        lines += ["### Ablations", "", intro, ""]
         for (env, steps), named in sorted(by_task(ablation_runs).items()):
             suite_runs = groups.get((env, steps), {})
             references = {name: suite_runs[name] for name in ABLATION_REFERENCES if name in suite_runs}
