@@ -54,6 +54,8 @@ MUJOCO_STEPS = 100_000
 # (the paper: every 1e5 steps in 1e6)
 CLUSTERINGS_PER_RUN = 10
 MUJOCO_CLUSTER_FREQ = MUJOCO_STEPS // CLUSTERINGS_PER_RUN
+# The reported seeds of the mujoco suite
+MUJOCO_SEEDS = [1, 2, 3, 4, 5]
 # The paper's share of cluster-balanced samples (MVRL's default is 0: clustering off)
 PAPER_CLUSTER_SAMPLE_RATIO = 0.15
 
@@ -161,6 +163,16 @@ REGRET_FIX: dict[str, Any] = {
     "history_learning_rate": 1e-4,
     "cluster_sample_ratio": PAPER_CLUSTER_SAMPLE_RATIO,
     "policy_kwargs": {"history_gain": 0.1, "history_unit_scale": False},
+}
+
+
+# MVRL's class defaults since 1adca98, every one named (the RL Zoo files set history_unit_scale per task, so it is
+# named too): the base of the input-scaling runs
+DEFAULTS: dict[str, Any] = {
+    "learning_rate": 3e-4,
+    "history_learning_rate": None,
+    "cluster_sample_ratio": 0.0,
+    "policy_kwargs": {"history_gain": 1.0, "history_unit_scale": False},
 }
 
 
@@ -287,6 +299,24 @@ def tuning_jobs() -> list[Job]:
     # those two settings alone give; beside TD3 at its own settings on the same seed
     walker = {"walker_td3_mvrl_rates": {"learning_rate": 3e-4, "tau": 0.02}, "walker_td3": {}}
     jobs += [Job("td3", "Walker2d-v5", 100, MUJOCO_STEPS, name, overrides, "tuning") for name, overrides in walker.items()]
+    # The GRU's input scaling as a class default (docs/design.md, "One input scaling for every task"): the defaults
+    # with the raw observations and with history_unit_scale, on the two other partially observed tasks (seeds 100 to
+    # 102) and on the two fully observed originals that had no tuning run (seeds 100 and 101), beside TD3
+    scaling = {"raw": settings(DEFAULTS), "unit_scale": settings(DEFAULTS, policy_kwargs={"history_unit_scale": True})}
+    for env, prefix, seeds in (
+        ("HopperNoVel-v5", "novelhopper", (100, 101, 102)),
+        ("Walker2dFlicker-v5", "flickerwalker", (100, 101, 102)),
+        ("Hopper-v5", "hopper", (100, 101)),
+        ("Walker2d-v5", "walker", (100, 101)),
+    ):
+        jobs += [
+            Job("mvrl", env, seed, MUJOCO_STEPS, f"{prefix}_{name}", overrides, "tuning")
+            for seed in seeds
+            for name, overrides in scaling.items()
+        ]
+        if env in ("Hopper-v5", "Walker2d-v5"):
+            # walker_td3 has seed 100 above: the same job, listed once
+            jobs += [Job("td3", env, seed, MUJOCO_STEPS, f"{prefix}_td3", {}, "tuning") for seed in seeds if seed != 100 or env != "Walker2d-v5"]
     return jobs + [
         Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
         for name, overrides in pendulum.items()
@@ -309,9 +339,10 @@ def suite_jobs(suite: str) -> list[Job]:
         return [suite_job(algo, "PendulumNoVel-v1", seed, 30_000) for seed in range(1, 6) for algo in algos]
     if suite == "mujoco":
         envs = ["HalfCheetahNoVel-v5", "HopperNoVel-v5", "Walker2dFlicker-v5"]
-        jobs = mujoco_jobs(envs, [1, 2, 3], ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"])
+        # Five seeds, for rliable's IQM and probability of improvement (seeds 4 and 5 came after 1 to 3)
+        jobs = mujoco_jobs(envs, MUJOCO_SEEDS, ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"])
         # No regret: MVRL on the fully observed originals, beside the oracle's runs
-        return jobs + mujoco_jobs([base_env_id(env) for env in envs], [1, 2, 3], ["mvrl"])
+        return jobs + mujoco_jobs([base_env_id(env) for env in envs], MUJOCO_SEEDS, ["mvrl"])
     if suite == "full":
         envs = [f"{body}{variant}-v5" for body in ("HalfCheetah", "Hopper", "Walker2d", "Ant") for variant in VARIANTS]
         algos = ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"]
