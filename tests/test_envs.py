@@ -1,6 +1,7 @@
 """Tests of the partially observed task suite (sb3_mvrl.envs)."""
 
 import math
+import pickle
 import subprocess
 import sys
 import textwrap
@@ -22,12 +23,13 @@ from sb3_mvrl.envs import (
     RemovePosition,
     RemoveVelocity,
     SensorMissing,
+    ZeroDimensions,
     base_env_id,
     make_pomdp,
     observation_layout,
     register_pomdp_envs,
 )
-from sb3_mvrl.envs.registration import ENTRY_POINT
+from sb3_mvrl.envs.registration import ENTRY_POINT, MASK_VELOCITY_ENTRY_POINT
 
 # Written out independently of the package's table: (observation size, positions, velocities)
 LAYOUTS: dict[str, tuple[int, list[int], list[int]]] = {
@@ -45,6 +47,8 @@ EXPECTED_IDS = [f"{name}{variant}-v5" for name in ("HalfCheetah", "Hopper", "Wal
     "PendulumNoise-v1",
     "PendulumMissing-v1",
 ]
+# Every id of the suite: ours, and the RL Zoo's PendulumNoVel-v1 as sb3_mvrl registers it in rl_zoo3's absence
+ALL_IDS = [*EXPECTED_IDS, "PendulumNoVel-v1"]
 # Number of binomial / normal standard deviations allowed in the rate tests: a false failure has odds below 1e-6
 N_STD = 5.0
 
@@ -328,9 +332,49 @@ def _check_env_strict(env: gym.Env) -> None:
         check_env(env, skip_render_check=True)
 
 
-@pytest.mark.parametrize("env_id", EXPECTED_IDS)
-def test_check_env(env_id: str) -> None:
-    _check_env_strict(gym.make(env_id))
+@pytest.fixture
+def registered_here(monkeypatch: pytest.MonkeyPatch) -> None:
+    # rl_zoo3 (imported by another test) replaces the PendulumNoVel-v1 registered here: test ours, then restore
+    if gym.spec("PendulumNoVel-v1").entry_point != MASK_VELOCITY_ENTRY_POINT:
+        monkeypatch.delitem(gym.registry, "PendulumNoVel-v1")
+        assert register_pomdp_envs() == ["PendulumNoVel-v1"]
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_check_env(env_id: str, registered_here: None) -> None:
+    env = gym.make(env_id)
+    _check_env_strict(env)
+    # The spec rebuilds the same env: the same wrappers, and the same observations for the same seed and actions
+    assert env.spec is not None
+    assert pickle.loads(pickle.dumps(env.spec)) == env.spec
+    remade = gym.make(env.spec)
+    assert remade.spec == env.spec and str(remade) == str(env)
+    np.testing.assert_array_equal(_rollout(remade, seed=5, n_steps=40), _rollout(env, seed=5, n_steps=40))
+    if env_id == "PendulumNoVel-v1":
+        assert gym.spec(env_id).entry_point == MASK_VELOCITY_ENTRY_POINT
+        assert env.spec.max_episode_steps == 200
+
+
+def test_zero_dimensions() -> None:
+    base = gym.make("Pendulum-v1")
+    env = ZeroDimensions(gym.make("Pendulum-v1"), [2, 0])
+    assert env.indices == (0, 2) and str(env).startswith("<ZeroDimensions(indices=(0, 2))<")
+    assert env.observation_space == base.observation_space
+    obs, base_obs = env.reset(seed=1)[0], base.reset(seed=1)[0]
+    assert obs.dtype == base_obs.dtype
+    np.testing.assert_array_equal(obs, [0.0, base_obs[1], 0.0])
+    # A bound that excludes 0 is widened to include it, on the zeroed dimensions only
+    shifted = ZeroDimensions(_BoxEnv(spaces.Box(1.0, 2.0, shape=(3,), dtype=np.float32)), [1])
+    np.testing.assert_array_equal(shifted.observation_space.low, [1.0, 0.0, 1.0])
+    np.testing.assert_array_equal(shifted.observation_space.high, [2.0, 2.0, 2.0])
+    for bad, error, match in (
+        ([], ValueError, "indices is empty, so the wrapper would zero nothing"),
+        ([3], ValueError, "index 3 is out of range for an observation of 3 dimensions"),
+        ([1, 1], ValueError, "duplicates"),
+        ("2", TypeError, "sequence of ints"),
+    ):
+        with pytest.raises(error, match=match):
+            ZeroDimensions(gym.make("Pendulum-v1"), bad)
 
 
 @pytest.mark.parametrize("kind", ["novel", "nopos", "flicker", "noise", "missing"])
@@ -436,7 +480,16 @@ ORDER_SCRIPT = textwrap.dedent(
     spec = gym.spec("PendulumNoVel-v1")
     assert spec.entry_point.__module__ == "rl_zoo3.import_envs", spec.entry_point
     # rl-zoo3's variant zeroes the velocity instead of dropping it
-    assert gym.make("PendulumNoVel-v1").observation_space.shape == (3,)
+    env = gym.make("PendulumNoVel-v1")
+    assert env.observation_space.shape == (3,)
+    # It passes gymnasium's checker too, and its spec rebuilds the same env
+    from gymnasium.utils.env_checker import check_env
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env, skip_render_check=True)
+        remade = gym.make(env.spec)
+    assert remade.spec == env.spec
+    assert (remade.reset(seed=2)[0] == env.reset(seed=2)[0]).all()
     for env_id in sb3_mvrl.envs.POMDP_ENV_IDS:
         assert gym.spec(env_id).entry_point == "sb3_mvrl.envs.registration:pomdp_entry_point", env_id
     print("ok")

@@ -17,6 +17,7 @@ from sb3_mvrl.envs.wrappers import (
     RemovePosition,
     RemoveVelocity,
     SensorMissing,
+    ZeroDimensions,
     observation_layout,
 )
 
@@ -33,6 +34,7 @@ __all__ = [
     "RemovePosition",
     "RemoveVelocity",
     "SensorMissing",
+    "ZeroDimensions",
     "base_env_id",
     "make_pomdp",
     "observation_layout",

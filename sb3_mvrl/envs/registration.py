@@ -3,7 +3,6 @@
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from sb3_mvrl.envs.wrappers import (
     OBSERVATION_LAYOUTS,
@@ -12,6 +11,7 @@ from sb3_mvrl.envs.wrappers import (
     RemovePosition,
     RemoveVelocity,
     SensorMissing,
+    ZeroDimensions,
 )
 
 KINDS: dict[str, type[gym.ObservationWrapper]] = {
@@ -163,14 +163,15 @@ def mask_velocity_entry_point(env_id: str, render_mode: str | None = None) -> gy
     Entry point of the RL Zoo's ``NoVel`` ids when rl_zoo3 has not registered them: the base env with its velocity
     dimensions zeroed, the observation space unchanged, as ``rl_zoo3.wrappers.MaskVelocityWrapper`` does.
 
+    The wrapper is a :class:`~sb3_mvrl.envs.wrappers.ZeroDimensions`, whose indices ``env.spec`` records, so
+    ``gym.make(env.spec)`` rebuilds the same env and the id passes gymnasium's ``check_env``.
+
     :param env_id: Base gymnasium id
     :param render_mode: Render mode of the base env
-    :return: The wrapped env
+    :return: The wrapper around the raw base env (the outer ``gym.make`` adds the TimeLimit)
     """
-    env = gym.make(env_id, render_mode=render_mode)
-    mask = np.ones(env.observation_space.shape, dtype=env.observation_space.dtype)
-    mask[list(OBSERVATION_LAYOUTS[env_id].velocity)] = 0.0
-    return gym.wrappers.TransformObservation(env, lambda observation: observation * mask, env.observation_space)
+    env = gym.make(env_id, render_mode=render_mode).unwrapped
+    return ZeroDimensions(env, OBSERVATION_LAYOUTS[env_id].velocity)
 
 
 def unregister_zoo_envs() -> None:
@@ -199,15 +200,13 @@ def register_pomdp_envs() -> list[str]:
             env_id = pomdp_env_id(base, variant)
             if env_id in gym.registry:
                 continue
-            if env_id in EXTERNAL_IDS:
-                # As rl_zoo3.import_envs registers it: the base env's TimeLimit inside, none added
-                gym.register(id=env_id, entry_point=MASK_VELOCITY_ENTRY_POINT, kwargs={"env_id": base})
-            else:
-                gym.register(
-                    id=env_id,
-                    entry_point=ENTRY_POINT,
-                    kwargs=_registered_kwargs(base, kind),
-                    max_episode_steps=gym.registry[base].max_episode_steps,
-                )
+            entry_point, kwargs = (
+                (MASK_VELOCITY_ENTRY_POINT, {"env_id": base})
+                if env_id in EXTERNAL_IDS
+                else (ENTRY_POINT, _registered_kwargs(base, kind))
+            )
+            gym.register(
+                id=env_id, entry_point=entry_point, kwargs=kwargs, max_episode_steps=gym.registry[base].max_episode_steps
+            )
             registered.append(env_id)
     return registered

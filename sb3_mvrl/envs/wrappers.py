@@ -111,6 +111,33 @@ def _widen_to_zero(space: spaces.Box) -> spaces.Box:
     return spaces.Box(low=low, high=high, shape=space.shape, dtype=space.dtype)  # type: ignore[arg-type]
 
 
+def _check_indices(indices: Any, size: int, wrapper_name: str, verb: str) -> list[int]:
+    """
+    :param indices: the indices a wrapper was given
+    :param size: number of dimensions of the observation
+    :param wrapper_name: the wrapper's name, for the error messages
+    :param verb: what the wrapper does to the dimensions (``"remove"``, ``"zero"``), for the error messages
+    :return: the indices as a list of distinct ints in ``[0, size)``
+    """
+    if isinstance(indices, (str, bytes)) or not isinstance(indices, (Sequence, np.ndarray)):
+        raise TypeError(f"{wrapper_name}: indices must be a sequence of ints, got {indices!r}")
+    flat = np.asarray(indices).ravel() if isinstance(indices, np.ndarray) else list(indices)
+    checked: list[int] = []
+    for index in flat:
+        if isinstance(index, (bool, np.bool_)) or not isinstance(index, (numbers.Integral, np.integer)):
+            raise TypeError(f"{wrapper_name}: indices must be ints, got {index!r} in {indices!r}")
+        if not 0 <= index < size:
+            raise ValueError(f"{wrapper_name}: index {index} is out of range for an observation of {size} dimensions")
+        checked.append(int(index))
+    if not checked:
+        raise ValueError(
+            f"{wrapper_name}: indices is empty, so the wrapper would {verb} nothing: pass the dimensions to {verb}"
+        )
+    if len(set(checked)) != len(checked):
+        raise ValueError(f"{wrapper_name}: indices contain duplicates: {checked}")
+    return checked
+
+
 class _DropDimensions(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """
     Remove some dimensions of a flat Box observation (the observation space shrinks accordingly).
@@ -123,20 +150,7 @@ class _DropDimensions(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         name = type(self).__name__
         space = _check_flat_box(env, name)
         size = space.shape[0]
-        if isinstance(indices, (str, bytes)) or not isinstance(indices, (Sequence, np.ndarray)):
-            raise TypeError(f"{name}: indices must be a sequence of ints, got {indices!r}")
-        flat = np.asarray(indices).ravel() if isinstance(indices, np.ndarray) else list(indices)
-        removed: list[int] = []
-        for index in flat:
-            if isinstance(index, (bool, np.bool_)) or not isinstance(index, (numbers.Integral, np.integer)):
-                raise TypeError(f"{name}: indices must be ints, got {index!r} in {indices!r}")
-            if not 0 <= index < size:
-                raise ValueError(f"{name}: index {index} is out of range for an observation of {size} dimensions")
-            removed.append(int(index))
-        if not removed:
-            raise ValueError(f"{name}: indices is empty, so the wrapper would remove nothing: pass the dimensions to remove")
-        if len(set(removed)) != len(removed):
-            raise ValueError(f"{name}: indices contain duplicates: {removed}")
+        removed = _check_indices(indices, size, name, "remove")
         if len(removed) == size:
             raise ValueError(f"{name}: indices would remove all {size} dimensions of the observation")
 
@@ -162,6 +176,46 @@ class _DropDimensions(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         :return: The observation without the removed dimensions (a copy)
         """
         return np.asarray(observation)[self._keep]
+
+    def __str__(self) -> str:
+        return f"<{type(self).__name__}(indices={self.indices}){self.env}>"
+
+
+class ZeroDimensions(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    """
+    Zero some dimensions of a flat Box observation at every step (and at reset); the observation keeps its shape.
+
+    It is what the RL Zoo's ``MaskVelocityWrapper`` does for its ``NoVel`` ids (the observation multiplied by a
+    0/1 mask), as a wrapper whose parameters ``env.spec`` records: ``gym.make(env.spec)`` rebuilds the same env,
+    which a function given to ``gymnasium.wrappers.TransformObservation`` does not allow.
+
+    :param env: Environment with a 1-D Box observation space
+    :param indices: Indices of the dimensions to zero
+    """
+
+    def __init__(self, env: gym.Env, indices: Sequence[int] | np.ndarray) -> None:
+        name = type(self).__name__
+        space = _check_flat_box(env, name)
+        zeroed = tuple(sorted(_check_indices(indices, space.shape[0], name, "zero")))
+        gym.utils.RecordConstructorArgs.__init__(self, indices=zeroed)
+        gym.ObservationWrapper.__init__(self, env)
+        self.indices: tuple[int, ...] = zeroed
+        self._mask = np.ones(space.shape, dtype=space.dtype)
+        self._mask[list(zeroed)] = 0
+        # The zeroed dimensions must stay inside the space where a bound excludes 0; the others are unchanged
+        low, high = space.low.copy(), space.high.copy()
+        low[list(zeroed)] = np.minimum(low[list(zeroed)], 0)
+        high[list(zeroed)] = np.maximum(high[list(zeroed)], 0)
+        self.observation_space = spaces.Box(low=low, high=high, shape=space.shape, dtype=space.dtype)  # type: ignore[arg-type]
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        """
+        Zero the dimensions of ``indices``.
+
+        :param observation: Observation of the wrapped env
+        :return: The observation multiplied by the 0/1 mask (a copy)
+        """
+        return observation * self._mask
 
     def __str__(self) -> str:
         return f"<{type(self).__name__}(indices={self.indices}){self.env}>"
