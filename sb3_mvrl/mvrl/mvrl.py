@@ -20,7 +20,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule
 from torch.nn import functional as F
 
-from sb3_mvrl.common.buffers import LABEL_DTYPE, MAX_CLUSTERS, MultiViewReplayBuffer
+from sb3_mvrl.common.buffers import LABEL_DTYPE, MAX_CLUSTERS, MultiViewReplayBuffer, MultiViewReplayBufferSamples
 from sb3_mvrl.common.clustering import MultiViewKMeans
 from sb3_mvrl.common.history import HistoryState, push_history, reset_history
 from sb3_mvrl.mvrl.policies import (
@@ -299,6 +299,7 @@ class MVRL(OffPolicyAlgorithm):
         self.critic_target = self.policy.critic_target
         # Polyak pairs, listed once: loading a model copies into these same tensors
         self._online_parameters = [*self.critic.parameters(), *self.actor.parameters()]
+        self._actor_parameters = list(self.actor.parameters())
         self._target_parameters = [*self.critic_target.parameters(), *self.actor_target.parameters()]
 
     def _setup_learn(
@@ -490,83 +491,115 @@ class MVRL(OffPolicyAlgorithm):
             batch_size = min(batch_size * (self._n_clusterings + 8) // 8, 4 * batch_size)
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        shared = self.actor.features_extractor is None
-        actor_losses, critic_losses, future_losses = [], [], []
+        # Detached loss tensors, read once at the end: no host sync per gradient step
+        losses: dict[str, list[th.Tensor]] = {"actor_loss": [], "critic_loss": [], "future_loss": []}
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             if self.policy.history_scale is not None:
                 # Before the passes below, so that the encoders and their targets read this step's windows alike
                 self.policy.history_scale.update(data.observations)
-            current = (data.observations, data.history_observations, data.history_actions, data.history_mask)
-            following = (
-                data.next_observations,
-                data.next_history_observations,
-                data.next_history_actions,
-                data.next_history_mask,
-            )
-
-            with th.no_grad():
-                # Target policy smoothing and clipped double-Q, on the target encoders' features
-                next_features = self.critic_target.features_extractor(*following)
-                next_actor_features = next_features if shared else self.policy.actor_features(*following, target=True)
-                noise = (
-                    data.actions.clone()
-                    .normal_(0, self.target_policy_noise)
-                    .clamp(-self.target_noise_clip, self.target_noise_clip)
-                )
-                next_actions = (self.actor_target(next_actor_features) + noise).clamp(-1, 1)
-                next_q_values = th.cat(self.critic_target(next_features, next_actions), dim=1)
-                next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
-                target_q_values = data.rewards + (1 - data.dones) * self.gamma * next_q_values
-
-            # The critic loss and the future head's auxiliary loss train the critic's encoder end to end
-            features = self.critic.features_extractor(*current)
-            # One pass gives the Q-values and the future prediction they read (the critic's action-aware head)
-            q_values, prediction = self.critic.q_values_and_prediction(features, data.actions)
-            critic_loss = sum(F.mse_loss(q, target_q_values) for q in q_values)
-            assert isinstance(critic_loss, th.Tensor)
-            loss = critic_loss
-            future_targets = None
-            if prediction is not None:
-                future_targets = self.policy.future_targets(data.next_observations, data.rewards, update=True)
-                critic_future_loss = future_loss(prediction, *future_targets)
-                future_losses.append(critic_future_loss.item())
-                loss = loss + self.future_coef * critic_future_loss
-            critic_losses.append(critic_loss.item())
-            self.critic.optimizer.zero_grad()
-            loss.backward()
-            self.critic.optimizer.step()
-
+            features, future_targets = self._critic_step(data, losses)
             if self._n_updates % self.policy_delay == 0:
-                # The actor loss never trains the critic's encoder: its features are detached. They were computed
-                # before the critic step, a one-step lag that saves a GRU pass per actor update
-                critic_features = features.detach()
-                actor_features = critic_features if shared else self.policy.actor_features(*current)
-                actor_loss = -self.critic.q1_forward(critic_features, self.actor(actor_features)).mean()
-                actor_losses.append(actor_loss.item())
-                if not shared:
-                    # The actor's own encoder learns the action-free future head, if it has one
-                    assert self.actor.features_extractor is not None
-                    actor_prediction = self.actor.features_extractor.future_prediction(actor_features)
-                    if actor_prediction is not None:
-                        # The actor's head exists only where the critic's does, so the targets are there
-                        assert future_targets is not None
-                        actor_loss = actor_loss + self.future_coef * future_loss(actor_prediction, *future_targets)
-                self.actor.optimizer.zero_grad()
-                actor_loss.backward()
-                self.actor.optimizer.step()
-
+                self._actor_step(data, features, future_targets, losses)
                 with th.no_grad():
                     # SB3's polyak_update in one multi-tensor call: target += tau * (online - target)
                     th._foreach_lerp_(self._target_parameters, self._online_parameters, self.tau)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        if len(actor_losses) > 0:
-            self.logger.record("train/actor_loss", np.mean(actor_losses))
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
-        if len(future_losses) > 0:
-            self.logger.record("train/future_loss", np.mean(future_losses))
+        for name, values in losses.items():
+            if len(values) > 0:
+                # The mean of the float values, as SB3 logs it
+                self.logger.record(f"train/{name}", np.mean(th.stack(values).tolist()))
+
+    def _target_q_values(self, data: MultiViewReplayBufferSamples) -> th.Tensor:
+        """
+        TD3's target: target policy smoothing and clipped double-Q, on the target encoders' features.
+
+        :param data: the batch
+        :return: (batch, 1) target Q-values, without gradient
+        """
+        following = (data.next_observations, data.next_history_observations, data.next_history_actions, data.next_history_mask)
+        with th.no_grad():
+            next_features = self.critic_target.features_extractor(*following)
+            shared = self.actor.features_extractor is None
+            next_actor_features = next_features if shared else self.policy.actor_features(*following, target=True)
+            noise = (
+                data.actions.clone()
+                .normal_(0, self.target_policy_noise)
+                .clamp(-self.target_noise_clip, self.target_noise_clip)
+            )
+            next_actions = (self.actor_target(next_actor_features) + noise).clamp(-1, 1)
+            next_q_values = th.cat(self.critic_target(next_features, next_actions), dim=1)
+            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+            return data.rewards + (1 - data.dones) * self.gamma * next_q_values
+
+    def _critic_step(
+        self, data: MultiViewReplayBufferSamples, losses: dict[str, list[th.Tensor]]
+    ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor] | None]:
+        """
+        One gradient step of the critic: the critic loss and the future head's auxiliary loss train the critic's
+        encoder end to end.
+
+        :param data: the batch
+        :param losses: where the detached losses go
+        :return: the critic encoder's features (detached, computed before the step) and the future head's targets
+            (None without a future view)
+        """
+        target_q_values = self._target_q_values(data)
+        current = (data.observations, data.history_observations, data.history_actions, data.history_mask)
+        features = self.critic.features_extractor(*current)
+        # One pass gives the Q-values and the future prediction they read (the critic's action-aware head)
+        q_values, prediction = self.critic.q_values_and_prediction(features, data.actions)
+        critic_loss = sum(F.mse_loss(q, target_q_values) for q in q_values)
+        assert isinstance(critic_loss, th.Tensor)
+        losses["critic_loss"].append(critic_loss.detach())
+        loss = critic_loss
+        future_targets = None
+        if prediction is not None:
+            future_targets = self.policy.future_targets(data.next_observations, data.rewards, update=True)
+            critic_future_loss = future_loss(prediction, *future_targets)
+            losses["future_loss"].append(critic_future_loss.detach())
+            loss = loss + self.future_coef * critic_future_loss
+        self.critic.optimizer.zero_grad()
+        loss.backward()
+        self.critic.optimizer.step()
+        return features.detach(), future_targets
+
+    def _actor_step(
+        self,
+        data: MultiViewReplayBufferSamples,
+        critic_features: th.Tensor,
+        future_targets: tuple[th.Tensor, th.Tensor] | None,
+        losses: dict[str, list[th.Tensor]],
+    ) -> None:
+        """
+        One gradient step of the actor, on the first Q-network. The actor loss never trains the critic: its encoder's
+        features come detached from the critic step (a one-step lag that saves a GRU pass per actor update), and the
+        backward pass stops at the actor's parameters, so that no gradient of the critic's weights is computed only
+        to be thrown away.
+
+        :param data: the batch
+        :param critic_features: the critic encoder's features, from :meth:`_critic_step`
+        :param future_targets: the future head's targets, from :meth:`_critic_step`
+        :param losses: where the detached losses go
+        """
+        shared = self.actor.features_extractor is None
+        current = (data.observations, data.history_observations, data.history_actions, data.history_mask)
+        actor_features = critic_features if shared else self.policy.actor_features(*current)
+        actor_loss = -self.critic.q1_forward(critic_features, self.actor(actor_features)).mean()
+        losses["actor_loss"].append(actor_loss.detach())
+        if not shared:
+            # The actor's own encoder learns the action-free future head, if it has one
+            assert self.actor.features_extractor is not None
+            actor_prediction = self.actor.features_extractor.future_prediction(actor_features)
+            if actor_prediction is not None:
+                # The actor's head exists only where the critic's does, so the targets are there
+                assert future_targets is not None
+                actor_loss = actor_loss + self.future_coef * future_loss(actor_prediction, *future_targets)
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward(inputs=self._actor_parameters)
+        self.actor.optimizer.step()
 
     def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
         """
@@ -686,6 +719,7 @@ class MVRL(OffPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         aliases = ["actor", "critic", "actor_target", "critic_target", "_online_parameters", "_target_parameters"]
+        aliases.append("_actor_parameters")
         return [*super()._excluded_save_params(), *aliases]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
