@@ -1,5 +1,6 @@
 """MVRL behaves like an SB3 algorithm: learn, predict with history state, save/load, callbacks, seeding, errors."""
 
+import copy
 import os
 
 import gymnasium as gym
@@ -429,3 +430,42 @@ def test_terminations_do_not_bootstrap(counting_env_fn, p_terminate, handle_time
     model.train(gradient_steps=1, batch_size=16)
     critic_loss = model.logger.name_to_value["train/critic_loss"]
     assert (critic_loss > 1e10) == bootstraps, critic_loss
+
+
+@pytest.mark.parametrize("policy_kwargs", [{}, {"share_features_extractor": False}, {"future_action": True}])
+def test_actor_step_updates_the_actor_as_a_full_backward_would_and_leaves_the_critic_alone(
+    counting_env_fn, monkeypatch, policy_kwargs
+):
+    env = make_vec_env(counting_env_fn, n_envs=1, seed=0)
+    model = filled_model(env, policy_kwargs={**TINY_POLICY, **policy_kwargs})
+    data = model.replay_buffer.sample(16)
+    losses: dict[str, list[th.Tensor]] = {"actor_loss": [], "critic_loss": [], "future_loss": []}
+    features, future_targets = model._critic_step(data, losses)
+    critic_grads = [None if p.grad is None else p.grad.clone() for p in model.critic.parameters()]
+    saved = copy.deepcopy((model.policy.state_dict(), model.actor.optimizer.state_dict()))
+
+    def actor_step() -> tuple[list[th.Tensor], list[th.Tensor | None]]:
+        """One actor step from the saved state: the actor's new parameters and the critic's gradients after it."""
+        model.policy.load_state_dict(saved[0])
+        model.actor.optimizer.load_state_dict(saved[1])
+        for parameter, grad in zip(model.critic.parameters(), critic_grads, strict=True):
+            parameter.grad = None if grad is None else grad.clone()
+        model._actor_step(data, features, future_targets, losses)
+        actor = [p.detach().clone() for p in model.actor.parameters()]
+        return actor, [None if p.grad is None else p.grad.clone() for p in model.critic.parameters()]
+
+    # As train() runs it: the backward pass stops at the actor's parameters
+    actor, critic_grads_after = actor_step()
+    # Against the backward pass over every parameter, as it ran before
+    backward = th.Tensor.backward
+    monkeypatch.setattr(th.Tensor, "backward", lambda loss, inputs=None: backward(loss))
+    full_actor, full_critic_grads_after = actor_step()
+    for new, old in zip(actor, full_actor, strict=True):
+        th.testing.assert_close(new, old, rtol=0, atol=1e-7)
+
+    def same(a: th.Tensor | None, b: th.Tensor | None) -> bool:
+        return (a is None and b is None) or (a is not None and b is not None and th.equal(a, b))
+
+    # The critic's gradients stay the critic step's; the full backward added the actor loss's to them
+    assert all(same(a, b) for a, b in zip(critic_grads, critic_grads_after, strict=True))
+    assert not all(same(a, b) for a, b in zip(critic_grads, full_critic_grads_after, strict=True))

@@ -828,7 +828,9 @@ class MultiViewPolicy(BasePolicy):
         :param state: the windows that end at the previous step
         :return: (n_envs, action_dim) tensor
         """
-        history = [th.as_tensor(array, device=self.device) for array in state]
+        # The device once: each read of it walks the module tree
+        device = observation.device
+        history = [th.as_tensor(array, device=device) for array in state]
         return self.actor(self.actor_features(observation.float(), *history))
 
     def act(self, observation: th.Tensor, state: HistoryState) -> np.ndarray:
@@ -840,7 +842,8 @@ class MultiViewPolicy(BasePolicy):
         :param state: the windows that end at the previous step
         :return: ``(n_envs, *action_shape)`` array
         """
-        with th.no_grad():
+        # Inference mode, not just no_grad: nothing computed here is ever part of a training graph, and each op is cheaper
+        with th.inference_mode():
             return self.scaled_action(observation, state).cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc]
 
     def _check_state(self, state: tuple[np.ndarray, ...], n_envs: int) -> HistoryState:
