@@ -167,7 +167,9 @@ def main() -> None:
                 for _ in range(args.calls):
                     fns[part]()
                 milliseconds[name][part].append((time.perf_counter() - start) * 1000 / args.calls)
-    medians = {name: {part: float(np.median(values)) for part, values in by_part.items()} for name, by_part in milliseconds.items()}
+    medians = {
+        name: {part: float(np.median(values)) for part, values in by_part.items()} for name, by_part in milliseconds.items()
+    }
     for name, model in (("td3", td3), ("mvrl", mvrl)):
         part = medians[name]
         part["gradient_step"] = part["sample"] + part["critic"] + (part["actor"] + part["polyak"]) / model.policy_delay

@@ -4,9 +4,10 @@ Training throughput and replay memory of MVRL against SB3 TD3, measured side by 
 Both use the same MLP sizes and batch size on the same env. After a warm-up past ``learning_starts``, the
 two models train in alternating chunks of ``--chunk`` steps, so that load from other processes on the
 machine hits both alike; the figure is the median over chunks of seconds per 1,000 training steps (one env
-step and one gradient step each).
+step and one gradient step each; with ``--n-envs N``, a step of N envs and one gradient step).
 
     python benchmarks/throughput.py --env HalfCheetah-v5 --threads 1
+    python benchmarks/throughput.py --env HalfCheetah-v5 --threads 1 --n-envs 4
 """
 
 import argparse
@@ -20,6 +21,8 @@ import torch as th
 from results_io import append_result, commit, machine
 from stable_baselines3 import TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_mvrl import MVRL
 
@@ -39,6 +42,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=4)
     parser.add_argument("--net-arch", type=int, nargs="+", default=[400, 300])
     parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--n-envs", type=int, default=1, help="envs stepped together (one gradient step per env step)")
     parser.add_argument("--mvrl-kwargs", type=json.loads, default={}, help="JSON, e.g. '{\"history_length\": 8}'")
     parser.add_argument("--out", type=Path, default=None, help="append the result as a JSON line")
     args = parser.parse_args()
@@ -47,15 +51,20 @@ def main() -> None:
     common: dict[str, Any] = dict(
         buffer_size=100_000, learning_starts=1_000, batch_size=args.batch_size, seed=0, device="cpu", verbose=0
     )
+
+    def env() -> VecEnv:
+        # One env per model: models that stepped one env in turn would each act on the other's last observation
+        return make_vec_env(args.env, n_envs=args.n_envs, seed=0)
+
     mvrl_kwargs = dict(args.mvrl_kwargs)
     policy_kwargs = {"net_arch": args.net_arch, **mvrl_kwargs.pop("policy_kwargs", {})}
     models = {
-        "td3": TD3("MlpPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch), **common),
+        "td3": TD3("MlpPolicy", env(), policy_kwargs=dict(net_arch=args.net_arch), **common),
         # TD3 with the multi-tensor Adam that MVRL uses by default, to separate that gain from the rest
         "td3_foreach": TD3(
-            "MlpPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch, optimizer_kwargs={"foreach": True}), **common
+            "MlpPolicy", env(), policy_kwargs=dict(net_arch=args.net_arch, optimizer_kwargs={"foreach": True}), **common
         ),
-        "mvrl": MVRL("MlpMultiViewPolicy", args.env, policy_kwargs=policy_kwargs, **common, **mvrl_kwargs),
+        "mvrl": MVRL("MlpMultiViewPolicy", env(), policy_kwargs=policy_kwargs, **common, **mvrl_kwargs),
     }
     for model in models.values():
         model.learn(common["learning_starts"] + 200)
@@ -68,6 +77,7 @@ def main() -> None:
     result = {
         "env": args.env,
         "threads": args.threads,
+        "n_envs": args.n_envs,
         "net_arch": args.net_arch,
         "batch_size": args.batch_size,
         "mvrl_kwargs": args.mvrl_kwargs,
