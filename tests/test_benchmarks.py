@@ -362,3 +362,17 @@ def test_generated_sections_have_their_markers(page: str, marker: str):
     text = (BENCHMARKS.parent / "docs" / page).read_text()
     assert text.count(f"<!-- {marker}:begin -->") == 1 and text.count(f"<!-- {marker}:end -->") == 1
     assert text.index(f"<!-- {marker}:begin -->") < text.index(f"<!-- {marker}:end -->")
+
+
+def test_mujoco_dry_run_lists_seeds_4_and_5(tmp_path: Path):
+    command = [sys.executable, str(BENCHMARKS / "run.py"), "mujoco", "--dry-run", "--results", str(tmp_path)]
+    output = subprocess.run(command, capture_output=True, text=True, check=True).stdout
+    for folder in (
+        "td3/HalfCheetahNoVel-v5_4",
+        "oracle/Hopper-v5_5",
+        "mvrl/Walker2d-v5_5",
+        "mvrl_clustering/HopperNoVel-v5_4",
+    ):
+        assert f"todo  {folder}  100000 steps" in output
+    # Six algorithms on three tasks, and MVRL on the three originals, on seeds 1 to 5
+    assert output.splitlines()[-1] == f"0 of {5 * (3 * 5 + 3 + 3)} done"
