@@ -25,6 +25,15 @@ BASELINES = ("td3", "sac", "td3_history", "ppo_lstm")
 ORDER = ("mvrl", "mvrl_clustering", *BASELINES, "oracle")
 # The suites' own MVRL runs that the ablation tables show beside its variants
 ABLATION_REFERENCES = ("mvrl", "mvrl_clustering")
+# The mujoco suite's partially observed tasks, aggregated across, and with their fully observed originals, the no-regret
+# pairs
+PARTIAL_TASKS = ("HalfCheetahNoVel-v5", "HopperNoVel-v5", "Walker2dFlicker-v5")
+# rliable's IQM and probability of improvement are computed from this many seeds or more, never fewer
+MIN_SEEDS = 5
+# Bootstrap replications of every interval on the page
+BOOTSTRAP_REPS = 2000
+# The share of the oracle's final return whose first crossing measures sample efficiency
+SHARE = 0.5
 
 
 @dataclass
@@ -108,16 +117,18 @@ def mean_std(mean: float, std: float) -> str:
 def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> list[str]:
     """
     rliable's interquartile mean of the final returns and MVRL's probability of improvement over each other
-    algorithm, with 95% stratified-bootstrap intervals; only for algorithms with at least 5 seeds.
+    algorithm, with 95% stratified-bootstrap intervals; only for algorithms with at least ``MIN_SEEDS`` seeds.
 
     :param runs_by_name: the runs of one task
     :param reference: the algorithm whose probability of improvement is reported
-    :return: Markdown table lines (none with fewer than 5 seeds)
+    :return: Markdown table lines (none when ``reference`` has fewer than ``MIN_SEEDS`` seeds)
     """
     from rliable import library as rly
     from rliable import metrics
 
-    scores = {name: np.array([[run.returns[-1]] for run in runs]) for name, runs in runs_by_name.items() if len(runs) >= 5}
+    scores = {
+        name: np.array([[run.returns[-1]] for run in runs]) for name, runs in runs_by_name.items() if len(runs) >= MIN_SEEDS
+    }
     if reference not in scores:
         return []
     rng = np.random.RandomState(0)
@@ -125,11 +136,11 @@ def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> lis
     # seed it too, so that the same results files give the same page
     np.random.seed(0)
     iqm, iqm_ci = rly.get_interval_estimates(
-        scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000, random_state=rng
+        scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS, random_state=rng
     )
     pairs = {f"{reference},{name}": (scores[reference], scores[name]) for name in scores if name != reference}
     improvement, improvement_ci = rly.get_interval_estimates(
-        pairs, lambda x, y: np.array([metrics.probability_of_improvement(x, y)]), reps=2000, random_state=rng
+        pairs, lambda x, y: np.array([metrics.probability_of_improvement(x, y)]), reps=BOOTSTRAP_REPS, random_state=rng
     )
     lines = ["| algorithm | IQM of the final return [95% CI] | P(MVRL > algorithm) [95% CI] |", "|---|---|---|"]
     for name in sort_names(list(scores)):
@@ -212,9 +223,373 @@ def task_section(heading: str, title: str, runs_by_name: dict[str, list[Run]], o
     """
     table_runs = {**runs_by_name, **({"oracle": oracle} if oracle else {})}
     plot_task(title, table_runs, image)
-    rliable = iqm_rows(table_runs)
+    rliable = [*iqm_rows(table_runs), *rliable_note(table_runs)]
     lines = [heading, "", *task_table(table_runs, summary(oracle)["final"] if oracle else None), ""]
     return [*lines, *rliable, *([""] if rliable else []), f"![{title}]({image.name})", ""]
+
+
+def and_list(names: list[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return " and ".join(filter(None, [", ".join(names[:-1]), names[-1]]))
+
+
+def seeds_text(count: int) -> str:
+    """``1 seed``, ``3 seeds``."""
+    return f"{count} seed{'' if count == 1 else 's'}"
+
+
+def rliable_note(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> list[str]:
+    """
+    What :func:`iqm_rows` leaves out of one task's rliable rows for want of seeds, so that no table is missing unsaid.
+
+    :param runs_by_name: the runs of one task
+    :param reference: the algorithm whose probability of improvement is reported
+    :return: one Markdown line, or none when nothing is left out (or there is no ``reference`` run)
+    """
+    short = {name: len(runs) for name, runs in runs_by_name.items() if len(runs) < MIN_SEEDS}
+    if reference not in runs_by_name or not short:
+        return []
+    if reference in short:
+        return [
+            f"rliable's IQM and P(MVRL > algorithm) wait for {MIN_SEEDS} seeds of {reference}, which has "
+            f"{seeds_text(short[reference])} here."
+        ]
+    left_out = ", ".join(f"{name} ({seeds_text(short[name])})" for name in sort_names(list(short)))
+    return [f"Left out of rliable's rows, with fewer than {MIN_SEEDS} seeds: {left_out}."]
+
+
+def aggregate_scores(
+    tasks: dict[str, dict[str, list[Run]]], min_seeds: int = MIN_SEEDS
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """
+    rliable's score matrices across tasks: each run's final return divided by the mean final return of the oracle
+    on its task (over all the oracle's seeds there, as the tables' share of the oracle).
+
+    :param tasks: per task, its runs by algorithm, the oracle's (the normaliser) as ``oracle``
+    :param min_seeds: the fewest seeds an algorithm needs on every task to enter
+    :return: per algorithm with ``min_seeds`` seeds or more on every task, its normalised final returns as a
+        (seeds x tasks) matrix, on the seeds it has on all the tasks, in seed order and in the order of ``tasks``;
+        and per algorithm left out, why
+    """
+    names = sort_names(list({name for named in tasks.values() for name in named if named[name]}))
+    normalisers = {}
+    for task, named in tasks.items():
+        if named.get("oracle"):
+            normalisers[task] = summary(named["oracle"])["final"]
+            if normalisers[task] <= 0:
+                raise ValueError(f"the oracle's mean final return on {task} is {normalisers[task]}: no scale to divide by")
+    scores: dict[str, np.ndarray] = {}
+    left_out: dict[str, str] = {}
+    for name in names:
+        counts = {task: len(named.get(name, [])) for task, named in tasks.items()}
+        short = [
+            f"{count} of {min_seeds} seeds on {task}" if count else f"no run on {task}"
+            for task, count in counts.items()
+            if count < min_seeds
+        ]
+        seeds = sorted(set.intersection(*({run.record["seed"] for run in named.get(name, [])} for named in tasks.values())))
+        if len(short) == len(tasks) > 1 and len(set(counts.values())) == 1:
+            short = [f"{counts[next(iter(tasks))]} of {min_seeds} seeds on every task"]
+        if not short and len(seeds) < min_seeds:
+            short = [f"{len(seeds)} of {min_seeds} seeds common to every task"]
+        if short:
+            left_out[name] = ", ".join(short)
+            continue
+        finals = {
+            task: {run.record["seed"]: run.returns[-1] / normalisers[task] for run in named[name]}
+            for task, named in tasks.items()
+        }
+        scores[name] = np.array([[finals[task][seed] for task in tasks] for seed in seeds])
+    return scores, left_out
+
+
+# rliable's aggregate metrics, in the order aggregate_estimates gives them
+AGGREGATE_METRICS = ("IQM", "mean", "optimality gap")
+
+
+def aggregate_estimates(
+    scores: dict[str, np.ndarray], reference: str = "mvrl"
+) -> tuple[dict[str, dict[str, tuple[float, float, float]]], dict[str, tuple[float, float, float]]]:
+    """
+    rliable's aggregate IQM, mean and optimality gap (below 1, the oracle's level) of each algorithm, and the
+    probability that ``reference`` improves on each other one (averaged over tasks), with 95% stratified-bootstrap
+    intervals.
+
+    :param scores: normalised scores, (seeds x tasks) per algorithm, as :func:`aggregate_scores` gives them
+    :param reference: the algorithm whose probability of improvement is reported
+    :return: per algorithm, per metric of ``AGGREGATE_METRICS``, (estimate, CI low, CI high); and per other algorithm,
+        P(reference > algorithm) the same way
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    def aggregates(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x), metrics.aggregate_optimality_gap(x, 1.0)])
+
+    rng = np.random.RandomState(0)
+    # As in iqm_rows: the bootstraps draw from NumPy's global generator too
+    np.random.seed(0)
+    names = sort_names(list(scores))
+    points, intervals = rly.get_interval_estimates(
+        {name: scores[name] for name in names}, aggregates, reps=BOOTSTRAP_REPS, random_state=rng
+    )
+    estimates = {
+        name: {
+            metric: (float(points[name][i]), float(intervals[name][0, i]), float(intervals[name][1, i]))
+            for i, metric in enumerate(AGGREGATE_METRICS)
+        }
+        for name in names
+    }
+    pairs = {name: (scores[reference], scores[name]) for name in names if name != reference}
+    probability, probability_ci = rly.get_interval_estimates(
+        pairs, lambda x, y: np.array([metrics.probability_of_improvement(x, y)]), reps=BOOTSTRAP_REPS, random_state=rng
+    )
+    improvement = {
+        name: (float(probability[name][0]), float(probability_ci[name][0, 0]), float(probability_ci[name][1, 0]))
+        for name in pairs
+    }
+    return estimates, improvement
+
+
+def interval(estimate: tuple[float, float, float]) -> str:
+    """``estimate [low, high]``, two decimals."""
+    return f"{estimate[0]:.2f} [{estimate[1]:.2f}, {estimate[2]:.2f}]"
+
+
+def aggregate_table(
+    scores: dict[str, np.ndarray],
+    estimates: dict[str, dict[str, tuple[float, float, float]]],
+    improvement: dict[str, tuple[float, float, float]],
+) -> list[str]:
+    """
+    :param scores: the normalised scores, for the seeds of each algorithm
+    :param estimates: :func:`aggregate_estimates`' metrics
+    :param improvement: :func:`aggregate_estimates`' probabilities of improvement
+    :return: Markdown table lines
+    """
+    lines = [
+        "| algorithm | seeds per task | IQM [95% CI] | mean [95% CI] | optimality gap [95% CI] "
+        "| P(MVRL > algorithm) [95% CI] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in sort_names(list(scores)):
+        cells = " | ".join(interval(estimates[name][metric]) for metric in AGGREGATE_METRICS)
+        probability = interval(improvement[name]) if name in improvement else ""
+        lines.append(f"| {name} | {len(scores[name])} | {cells} | {probability} |")
+    return lines
+
+
+def palette(names: list[str]) -> dict[str, tuple[float, float, float]]:
+    """One colour per algorithm for rliable's plots, each algorithm of ``ORDER`` the same in every plot."""
+    import seaborn as sns
+
+    everyone = sort_names(list(dict.fromkeys([*ORDER, *names])))
+    colors = dict(zip(everyone, sns.color_palette("colorblind", n_colors=len(everyone)), strict=True))
+    return {name: colors[name] for name in names}
+
+
+def score_distribution(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """
+    rliable's default performance profile (``library.score_distributions``), the fraction of all runs above each
+    threshold, in one array operation instead of one call per threshold.
+
+    :param scores: normalised scores, (seeds x tasks)
+    :param taus: the thresholds
+    :return: the fraction of scores above each of them
+    """
+    return (scores.reshape(-1, 1) > np.asarray(taus)).mean(axis=0)
+
+
+def plot_profiles(title: str, scores: dict[str, np.ndarray], path: Path) -> None:
+    """
+    rliable's performance profiles: the share of all runs (every seed on every task) whose normalised final return
+    is above each threshold, with 95% stratified-bootstrap bands.
+
+    :param title: the plot's title
+    :param scores: normalised scores, (seeds x tasks) per algorithm
+    :param path: the PNG to write
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+    from rliable import plot_utils
+
+    names = sort_names(list(scores))
+    # From 0 to the best score, rounded up to a half, and at least to the oracle's level
+    top = max(1.0, float(np.ceil(2 * max(scores[name].max() for name in names)) / 2))
+    taus = np.linspace(0.0, top, 101)
+    # create_performance_profile takes no random state: its bootstraps draw from NumPy's global generator alone
+    np.random.seed(0)
+    profiles, profile_cis = rly.create_performance_profile(
+        {name: scores[name] for name in names}, taus, custom_profile_func=score_distribution, reps=BOOTSTRAP_REPS
+    )
+    figure, axis = plt.subplots(figsize=(6.4, 4.0))
+    plot_utils.plot_performance_profiles(
+        profiles,
+        taus,
+        performance_profile_cis=profile_cis,
+        colors=palette(names),
+        xlabel=r"normalised final return $\tau$ (1: the oracle's mean)",
+        ylabel=r"fraction of runs above $\tau$",
+        labelsize="medium",
+        ticklabelsize="medium",
+        legend=True,
+        legendsize="small",
+        ax=axis,
+    )
+    axis.axvline(1.0, color="grey", linestyle=":", linewidth=1)
+    axis.set_title(title, fontsize="medium")
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+
+
+def plot_improvement(
+    title: str, improvement: dict[str, tuple[float, float, float]], path: Path, reference: str = "mvrl"
+) -> None:
+    """
+    rliable's probability-of-improvement plot: P(reference > algorithm) and its 95% interval, one bar per algorithm.
+
+    :param title: the plot's title
+    :param improvement: :func:`aggregate_estimates`' probabilities of improvement
+    :param path: the PNG to write
+    :param reference: the algorithm they are of
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import plot_utils
+
+    # rliable draws the first pair at the bottom: the tables' order, from the top
+    names = sort_names(list(improvement))[::-1]
+    colors = palette([reference, *names])
+    figure, axis = plt.subplots(figsize=(6.4, 1.2 + 0.5 * len(names)))
+    plot_utils.plot_probability_of_improvement(
+        {f"{reference},{name}": improvement[name][0] for name in names},
+        {f"{reference},{name}": np.array(improvement[name][1:]) for name in names},
+        ax=axis,
+        colors=[colors[name] for name in names],
+        xticks=[0.0, 0.25, 0.5, 0.75, 1.0],
+        xlabel=f"P({reference} > algorithm)",
+        left_ylabel="",
+        right_ylabel="",
+        labelsize="medium",
+        ticklabelsize="medium",
+    )
+    axis.set_xlim(0.0, 1.0)
+    axis.axvline(0.5, color="grey", linestyle=":", linewidth=1)
+    axis.set_title(title, fontsize="medium")
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+
+
+def first_step_at(run: Run, threshold: float) -> float:
+    """
+    :param run: one seed's run
+    :param threshold: a return
+    :return: the steps of its first evaluation whose mean return is at or above ``threshold``; inf if none is
+    """
+    reached = np.flatnonzero(run.returns >= threshold)
+    return float(run.timesteps[reached[0]]) if len(reached) else float("inf")
+
+
+def steps_to_share(runs: list[Run], threshold: float) -> tuple[float, int, int]:
+    """
+    Sample efficiency: when the seeds' evaluation curves first reach ``threshold``.
+
+    :param runs: the seeds of one algorithm on one task
+    :param threshold: a return
+    :return: the median over seeds of :func:`first_step_at` (inf when the median seed never reaches it: with an even
+        number of seeds, when half of them or more never do), how many seeds reach it, and how many at their first
+        evaluation
+    """
+    steps = np.array([first_step_at(run, threshold) for run in runs])
+    at_first = sum(step == run.timesteps[0] for step, run in zip(steps, runs, strict=True))
+    return float(np.median(steps)), int(np.isfinite(steps).sum()), int(at_first)
+
+
+def sample_efficiency_table(tasks: dict[str, dict[str, list[Run]]], share: float = SHARE) -> list[str]:
+    """
+    The steps at which each algorithm first reaches ``share`` of the oracle's mean final return, per task.
+
+    :param tasks: per task, its runs by algorithm, the oracle's as ``oracle``
+    :param share: the share of the oracle's mean final return
+    :return: Markdown table lines
+    """
+    thresholds = {task: share * summary(named["oracle"])["final"] for task, named in tasks.items() if named.get("oracle")}
+    names = sort_names(list({name for named in tasks.values() for name in named if named[name]}))
+
+    def cell(task: str, runs: list[Run]) -> str:
+        if task not in thresholds:
+            return "no oracle run"
+        if not runs:
+            return "no run"
+        median, reached, at_first = steps_to_share(runs, thresholds[task])
+        steps = "not reached" if np.isinf(median) else f"{median:,.0f}"
+        first = f"; {at_first} at the first evaluation" if at_first else ""
+        return f"{steps} ({reached} of {seeds_text(len(runs))}{first})"
+
+    percent = f"{100 * share:.0f}%"
+    lines = [
+        f"| steps to {percent} of the oracle's final return | {' | '.join(tasks)} |",
+        "|---|" + "---|" * len(tasks),
+        f"| the return, {percent} of the oracle's mean | "
+        + " | ".join(f"{thresholds[task]:.1f}" if task in thresholds else "no oracle run" for task in tasks)
+        + " |",
+    ]
+    for name in names:
+        lines.append(f"| {name} | {' | '.join(cell(task, named.get(name, [])) for task, named in tasks.items())} |")
+    return lines
+
+
+def aggregate_section(
+    tasks: dict[str, dict[str, list[Run]]],
+    profile: Path,
+    improvement_plot: Path,
+    what: str,
+    steps_intro: list[str],
+    reference: str = "mvrl",
+) -> list[str]:
+    """
+    rliable's aggregates across tasks, with their two plots, and the steps to a share of the oracle's return.
+
+    :param tasks: per task, its runs by algorithm, the normalising oracle's as ``oracle``
+    :param profile: the performance-profile PNG to write, beside the page
+    :param improvement_plot: the probability-of-improvement PNG to write, beside the page
+    :param what: the tasks in words, for the plots' titles and alternative texts
+    :param steps_intro: the Markdown lines that introduce the table of steps to a share of the oracle's return
+    :param reference: the algorithm whose probability of improvement is reported
+    :return: Markdown lines
+    """
+    scores, left_out = aggregate_scores(tasks)
+    lines = []
+    if reference not in scores or "oracle" not in scores:
+        lines += [
+            f"No aggregate yet: it waits for {MIN_SEEDS} seeds of {reference} and of the oracle (the normaliser) on every "
+            "task.",
+            "",
+        ]
+    else:
+        estimates, improvement = aggregate_estimates(scores, reference)
+        seeds = sorted({len(matrix) for matrix in scores.values()})
+        title = f"{what}, {'/'.join(map(str, seeds))} seeds per task"
+        plot_profiles(title, scores, profile)
+        plot_improvement(title, improvement, improvement_plot, reference)
+        lines += [*aggregate_table(scores, estimates, improvement), ""]
+        lines += [f"![{what}: performance profiles]({profile.name})", ""]
+        lines += [f"![{what}: probability of improvement]({improvement_plot.name})", ""]
+    if left_out:
+        # The algorithms left out for the same reason, together
+        by_reason: dict[str, list[str]] = defaultdict(list)
+        for name, why in left_out.items():
+            by_reason[why].append(name)
+        reasons = "; ".join(f"{and_list(names)} ({why})" for why, names in by_reason.items())
+        lines += [f"Left out, with fewer than {MIN_SEEDS} seeds on a task: {reasons}.", ""]
+    return [*lines, *steps_intro, "", *sample_efficiency_table(tasks), ""]
 
 
 def provenance(runs: list[Run]) -> list[str]:
@@ -227,6 +602,41 @@ def provenance(runs: list[Run]) -> list[str]:
         f"- commits: {', '.join(sorted({record['commit'] for record in records}))}",
         f"- dates: {dates[0]} to {dates[-1]}",
     ]
+
+
+# The explanation of the aggregates across tasks, on the page
+AGGREGATE_INTRO = [
+    "The score of a run: its final return divided by the oracle's mean final return on the task (TD3 on its fully observed",
+    "original at the same budget, over all the oracle's seeds, as the share column above): 1 is the oracle's level,",
+    "which is TD3's at this budget and not the task's ceiling, so a score can be above 1. rliable's aggregates over",
+    "every run on every task: the IQM (the mean of the middle half of the scores), the mean, and the optimality gap",
+    "(the mean shortfall below 1, each score clipped at 1; lower is better), and P(MVRL > algorithm), the",
+    "probability that a run of MVRL ends above a run of the other on the same task, averaged over the tasks; 95%",
+    f"stratified-bootstrap intervals, {BOOTSTRAP_REPS} replications. An algorithm enters with {MIN_SEEDS} seeds or more",
+    "on every task, on the seeds it has on all of them; with fewer it is left out, and there is no aggregate without",
+    f"{MIN_SEEDS} seeds of MVRL and of the oracle: figures from 3 seeds are not given in its place. The performance",
+    "profile is the fraction of all runs above each normalised return.",
+]
+# The explanation of the steps to a share of the oracle's return, on the page
+STEPS_INTRO = [
+    f"Sample efficiency, on every seed present ({MIN_SEEDS} or not): the steps at which a seed's evaluation return",
+    f"(the mean over its 10 episodes) first reaches {100 * SHARE:.0f}% of the oracle's mean final return on the task,",
+    'the median of that over the seeds ("not reached" when the median seed never gets there: with an even number',
+    "of seeds, when half of them or more never do), and how many seeds reach it at all. Evaluations before learning",
+    "starts count too: where a seed is already above the line at its first evaluation, the cell says so, and the",
+    "steps there measure no learning. The oracle's row is its own runs, on the fully observed original.",
+]
+
+
+def aggregate_images(docs: Path, prefix: str, steps: int) -> tuple[Path, Path]:
+    """
+    :param docs: the folder of the page
+    :param prefix: ``partial`` or ``no_regret``
+    :param steps: the budget
+    :return: the performance-profile and probability-of-improvement PNGs of one aggregate
+    """
+    stem = f"benchmarks_{prefix}_{steps // 1000}k" if steps % 1000 == 0 else f"benchmarks_{prefix}_{steps}"
+    return docs / f"{stem}_profile.png", docs / f"{stem}_improvement.png"
 
 
 def benchmarks_page(results: Path, docs: Path) -> str:
@@ -266,6 +676,15 @@ def benchmarks_page(results: Path, docs: Path) -> str:
             continue
         oracle = groups.get((base_env_id(env), steps), {}).get("oracle", [])
         lines += task_section(f"### {env}, {steps:,} steps", env, named, oracle, docs / f"benchmarks_{env}.png")
+    for steps in sorted({steps for env, steps in groups if env in PARTIAL_TASKS}):
+        tasks = {
+            env: {**groups.get((env, steps), {}), "oracle": groups.get((base_env_id(env), steps), {}).get("oracle", [])}
+            for env in PARTIAL_TASKS
+        }
+        heading = f"### Across the partially observed tasks, {steps:,} steps"
+        lines += [heading, "", f"The three tasks together: {and_list(list(PARTIAL_TASKS))}.", *AGGREGATE_INTRO, ""]
+        what = f"Partially observed tasks, {steps // 1000:,}k steps"
+        lines += aggregate_section(tasks, *aggregate_images(docs, "partial", steps), what, STEPS_INTRO)
     no_regret = {
         key: named for key, named in groups.items() if key[0] == base_env_id(key[0]) and {"mvrl", "oracle"} <= set(named)
     }
@@ -273,6 +692,16 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         lines += ["### No regret: MVRL on the fully observed originals", "", "TD3 (`oracle`) and MVRL on the same budget.", ""]
         for (env, steps), named in sorted(no_regret.items()):
             lines += [f"#### {env}, {steps:,} steps", "", *task_table(named, summary(named["oracle"])["final"]), ""]
+        for steps in sorted({steps for _, steps in no_regret}):
+            originals = [base_env_id(env) for env in PARTIAL_TASKS]
+            tasks = {env: dict(groups.get((env, steps), {})) for env in originals}
+            intro = f"MVRL against the oracle on {and_list(originals)}, each run's final return normalised the same way."
+            lines += [f"#### Across the fully observed originals, {steps:,} steps", "", intro, ""]
+            what = f"Fully observed originals, {steps // 1000:,}k steps"
+            steps_intro = [
+                f"The steps to {100 * SHARE:.0f}% of the oracle's final return, as for the partially observed tasks:"
+            ]
+            lines += aggregate_section(tasks, *aggregate_images(docs, "no_regret", steps), what, steps_intro)
     if ablation_runs:
         intro = "MVRL with each view off in turn and with clustering on, beside the default and the oracle."
         lines += ["### Ablations", "", intro, ""]

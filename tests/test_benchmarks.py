@@ -280,8 +280,11 @@ def fake_run(
     (out / "run.json").write_text(json.dumps(record))
 
 
-def test_report_pages(tmp_path: Path):
+def test_report_pages(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     import report
+
+    # Fewer bootstrap replications than the page's: the intervals checked here are points, whatever their number
+    monkeypatch.setattr(report, "BOOTSTRAP_REPS", 100)
 
     results, docs = tmp_path / "results", tmp_path / "docs"
     docs.mkdir()
@@ -374,5 +377,157 @@ def test_mujoco_dry_run_lists_seeds_4_and_5(tmp_path: Path):
         "mvrl_clustering/HopperNoVel-v5_4",
     ):
         assert f"todo  {folder}  100000 steps" in output
-    # Six algorithms on three tasks, and MVRL on the three originals, on seeds 1 to 5
+    # Five algorithms on the three tasks, the oracle and MVRL on their three originals, on seeds 1 to 5
     assert output.splitlines()[-1] == f"0 of {5 * (3 * 5 + 3 + 3)} done"
+
+
+# Final returns of the synthetic aggregate: MVRL's normalised scores are 0.1 to 1.5 in steps of 0.1 (5 seeds x 3 tasks)
+ORACLE_FINALS = {
+    "HalfCheetah-v5": [1000.0] * 5,
+    "Hopper-v5": [1500.0, 1750.0, 2000.0, 2250.0, 2500.0],
+    "Walker2d-v5": [500.0] * 5,
+}
+MVRL_FINALS = {
+    "HalfCheetahNoVel-v5": [100.0, 200.0, 300.0, 400.0, 500.0],
+    "HopperNoVel-v5": [1200.0, 1400.0, 1600.0, 1800.0, 2000.0],
+    "Walker2dFlicker-v5": [550.0, 600.0, 650.0, 700.0, 750.0],
+}
+
+
+def aggregate_results(results: Path, mvrl_seeds: int = 5) -> None:
+    """The partially observed tasks and their originals at 1e5 steps, four evaluations each, with known finals."""
+    for env, finals in ORACLE_FINALS.items():
+        for seed, final in enumerate(finals, 1):
+            # The oracle's curve crosses half its mean (1000: 500, Hopper-v5: 1000, Walker2d-v5: 250) at 50k steps
+            fake_run(results, "oracle", env, seed, [0.0, 0.6 * final, 0.8 * final, final], steps=100_000)
+            # MVRL on the originals: 0.9 of each oracle run, so P(MVRL > oracle) is that of 0.9 x against x
+            fake_run(results, "mvrl", env, seed, [0.0, 0.0, 0.0, 0.9 * final], steps=100_000)
+    for env, finals in MVRL_FINALS.items():
+        for seed, final in enumerate(finals[:mvrl_seeds], 1):
+            # MVRL's curves: half their final at 50k steps, the final from 75k on
+            fake_run(results, "mvrl", env, seed, [0.0, final / 2, final, final], steps=100_000)
+            # TD3: a quarter of the oracle's mean on HalfCheetahNoVel-v5, a tenth on the others, from 25k steps on
+            td3 = {"HalfCheetahNoVel-v5": 250.0, "HopperNoVel-v5": 200.0, "Walker2dFlicker-v5": 50.0}[env]
+            fake_run(results, "td3", env, seed, [td3] * 4, steps=100_000)
+    for seed in range(1, 4):
+        # SAC has 3 seeds on one task only: left out of the aggregate, and in the sample-efficiency table
+        fake_run(results, "sac", "HalfCheetahNoVel-v5", seed, [0.0, 0.0, 600.0, 0.0], steps=100_000)
+
+
+def test_aggregate_scores_iqm_and_steps_to_share(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    import report
+
+    # Fewer bootstrap replications than the page's: the estimates checked here do not depend on them
+    monkeypatch.setattr(report, "BOOTSTRAP_REPS", 100)
+
+    results = tmp_path / "results"
+    aggregate_results(results)
+    groups = report.by_task(report.load_runs(results))
+    tasks = {
+        env: {**groups[(env, 100_000)], "oracle": groups[(report.base_env_id(env), 100_000)]["oracle"]}
+        for env in report.PARTIAL_TASKS
+    }
+    scores, left_out = report.aggregate_scores(tasks)
+    # Divided by the oracle's mean final return on the original: 1000, 2000 and 500
+    np.testing.assert_allclose(scores["mvrl"], np.arange(1, 16).reshape(3, 5).T / 10)
+    np.testing.assert_allclose(scores["td3"], np.tile([0.25, 0.1, 0.1], (5, 1)))
+    np.testing.assert_allclose(scores["oracle"][:, 1], [0.75, 0.875, 1.0, 1.125, 1.25])
+    assert left_out == {"sac": "3 of 5 seeds on HalfCheetahNoVel-v5, no run on HopperNoVel-v5, no run on Walker2dFlicker-v5"}
+    estimates, improvement = report.aggregate_estimates(scores)
+    # The IQM of 0.1 ... 1.5 is the mean of the middle 9 (0.4 ... 1.2): 0.8, as the mean; the optimality gap is
+    # 1 - mean(min(score, 1)) = 1 - (5.5 + 5 x 1) / 15 = 0.3. The oracle's scores have mean 1 on every task
+    assert estimates["mvrl"]["IQM"][0] == pytest.approx(0.8)
+    assert estimates["mvrl"]["mean"][0] == pytest.approx(0.8)
+    assert estimates["mvrl"]["optimality gap"][0] == pytest.approx(0.3)
+    assert estimates["oracle"]["mean"][0] == pytest.approx(1.0)
+    # TD3's 15 scores: ten of 0.1 and five of 0.25, whose middle 9 are seven of 0.1 and two of 0.25
+    assert estimates["td3"]["IQM"][0] == pytest.approx((7 * 0.1 + 2 * 0.25) / 9)
+    assert estimates["td3"]["optimality gap"][0] == pytest.approx(0.85)
+    # TD3's runs are all equal, so its intervals are a point
+    assert estimates["td3"]["mean"] == pytest.approx((0.15, 0.15, 0.15))
+    low, high = estimates["mvrl"]["IQM"][1:]
+    assert low < 0.8 < high
+    # P(MVRL > TD3): 3 of 5 MVRL runs above 0.25 on HalfCheetahNoVel-v5, all of them on the other two: (0.6 + 1 + 1) / 3
+    assert improvement["td3"][0] == pytest.approx(13 / 15)
+    assert set(improvement) == {"td3", "oracle"}
+
+    # The first evaluation at or above a return; none is inf
+    run = tasks["HopperNoVel-v5"]["mvrl"][0]
+    assert list(run.timesteps) == [25_000, 50_000, 75_000, 100_000] and list(run.returns) == [0.0, 600.0, 1200.0, 1200.0]
+    assert report.first_step_at(run, 600.0) == 50_000 and report.first_step_at(run, 600.1) == 75_000
+    assert report.first_step_at(run, 1200.1) == float("inf")
+    # Half the oracle's mean on HopperNoVel-v5 is 1000: MVRL's seeds 1 to 4 (finals 1200 ... 1800) reach it at 75k, seed
+    # 5 (final 2000) at 50k, so the median is 75k; on HalfCheetahNoVel-v5 (500) only seed 5 gets there, at 75k
+    assert report.steps_to_share(tasks["HopperNoVel-v5"]["mvrl"], 1000.0) == (75_000, 5, 0)
+    assert report.steps_to_share(tasks["HalfCheetahNoVel-v5"]["mvrl"], 500.0) == (float("inf"), 1, 0)
+    # TD3 is at a quarter of the oracle from its first evaluation on: an eighth is reached there
+    assert report.steps_to_share(tasks["HalfCheetahNoVel-v5"]["td3"], 125.0) == (25_000, 5, 5)
+    # An even number of seeds: the median between the middle two, inf when either never reaches it
+    assert report.steps_to_share(tasks["HopperNoVel-v5"]["mvrl"][3:], 1000.0) == (62_500, 2, 0)
+    assert report.steps_to_share(tasks["HalfCheetahNoVel-v5"]["mvrl"][3:], 500.0) == (float("inf"), 1, 0)
+
+    table = "\n".join(report.sample_efficiency_table(tasks))
+    assert "| steps to 50% of the oracle's final return | HalfCheetahNoVel-v5 | HopperNoVel-v5 | Walker2dFlicker-v5 |" in table
+    assert "| the return, 50% of the oracle's mean | 500.0 | 1000.0 | 250.0 |" in table
+    assert "| mvrl | not reached (1 of 5 seeds) | 75,000 (5 of 5 seeds) | 50,000 (5 of 5 seeds) |" in table
+    assert "| sac | 75,000 (3 of 3 seeds) | no run | no run |" in table
+    assert "| td3 | not reached (0 of 5 seeds) | not reached (0 of 5 seeds) | not reached (0 of 5 seeds) |" in table
+    assert "| oracle | 50,000 (5 of 5 seeds) | 50,000 (5 of 5 seeds) | 50,000 (5 of 5 seeds) |" in table
+
+
+def test_report_aggregates_with_plots_and_waits_for_five_seeds(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    import report
+
+    # Fewer bootstrap replications than the page's: the estimates checked here do not depend on them
+    monkeypatch.setattr(report, "BOOTSTRAP_REPS", 100)
+
+    results, docs = tmp_path / "results", tmp_path / "docs"
+    docs.mkdir()
+    aggregate_results(results)
+    page = report.benchmarks_page(results, docs)
+    partial = page.split("### Across the partially observed tasks, 100,000 steps")[1].split("### No regret")[0]
+    assert (
+        "| mvrl | 5 | 0.80 [" in partial
+        and "| td3 | 5 | 0.13 [0.13, 0.13] | 0.15 [0.15, 0.15] | 0.85 [0.85, 0.85] | 0.87 [" in partial
+    )
+    assert "| oracle | 5 |" in partial and "| sac |" not in partial.split("Left out")[0]
+    assert "Left out, with fewer than 5 seeds on a task: sac (3 of 5 seeds on HalfCheetahNoVel-v5, no run on" in partial
+    images = {
+        "partial": ("benchmarks_partial_100k_profile.png", "benchmarks_partial_100k_improvement.png"),
+        "no regret": ("benchmarks_no_regret_100k_profile.png", "benchmarks_no_regret_100k_improvement.png"),
+    }
+    assert f"]({images['partial'][0]})" in partial and f"]({images['partial'][1]})" in partial
+    no_regret = page.split("#### Across the fully observed originals, 100,000 steps")[1]
+    assert f"]({images['no regret'][0]})" in no_regret and f"]({images['no regret'][1]})" in no_regret
+    for name in (*images["partial"], *images["no regret"]):
+        assert (docs / name).stat().st_size > 1000
+    # On the originals MVRL's runs are 0.9 of the oracle's: normalised 0.9 on two tasks, 0.9 x (0.75 ... 1.25) on Hopper-v5
+    assert "| mvrl | 5 | 0.90 [" in no_regret and "| oracle | 5 | 1.00 [" in no_regret
+    # MVRL's curves there jump from 0 to their final at the last evaluation, which is above half the oracle's mean
+    assert "| mvrl | 100,000 (5 of 5 seeds) | 100,000 (5 of 5 seeds) | 100,000 (5 of 5 seeds) |" in no_regret
+    # The tasks' own rliable rows, and what they leave out
+    hopper = page.split("### HopperNoVel-v5")[1].split("###")[0]
+    assert "| mvrl | 1600.0 [" in hopper and "Left out of rliable's rows" not in hopper
+    cheetah = page.split("### HalfCheetahNoVel-v5")[1].split("###")[0]
+    assert "Left out of rliable's rows, with fewer than 5 seeds: sac (3 seeds)." in cheetah
+    # The same results files give the same page, whatever NumPy's global generator was at
+    np.random.seed(1)
+    assert report.benchmarks_page(results, docs) == page
+
+    # With 3 seeds of MVRL on every task there is no aggregate, and no 3-seed figure in its place, but the steps are there
+    results, docs = tmp_path / "results3", tmp_path / "docs3"
+    docs.mkdir()
+    aggregate_results(results, mvrl_seeds=3)
+    page = report.benchmarks_page(results, docs)
+    partial = page.split("### Across the partially observed tasks, 100,000 steps")[1].split("### No regret")[0]
+    assert "No aggregate yet: it waits for 5 seeds of mvrl and of the oracle (the normaliser) on every task." in partial
+    assert (
+        "Left out, with fewer than 5 seeds on a task: mvrl and td3 (3 of 5 seeds on every task); sac (3 of 5 seeds" in partial
+    )
+    assert "IQM [95% CI]" not in partial and ".png)" not in partial
+    assert "| mvrl | not reached (0 of 3 seeds) | 75,000 (3 of 3 seeds) | 50,000 (3 of 3 seeds) |" in partial
+    assert not (docs / images["partial"][0]).exists() and not (docs / images["partial"][1]).exists()
+    hopper = page.split("### HopperNoVel-v5")[1].split("###")[0]
+    assert "rliable's IQM and P(MVRL > algorithm) wait for 5 seeds of mvrl, which has 3 seeds here." in hopper
+    # The no-regret pairs have 5 seeds: their aggregate is there
+    assert (docs / images["no regret"][0]).exists()
