@@ -316,7 +316,11 @@ def tuning_jobs() -> list[Job]:
         ]
         if env in ("Hopper-v5", "Walker2d-v5"):
             # walker_td3 has seed 100 above: the same job, listed once
-            jobs += [Job("td3", env, seed, MUJOCO_STEPS, f"{prefix}_td3", {}, "tuning") for seed in seeds if seed != 100 or env != "Walker2d-v5"]
+            jobs += [
+                Job("td3", env, seed, MUJOCO_STEPS, f"{prefix}_td3", {}, "tuning")
+                for seed in seeds
+                if seed != 100 or env != "Walker2d-v5"
+            ]
     return jobs + [
         Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
         for name, overrides in pendulum.items()
