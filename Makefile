@@ -1,12 +1,12 @@
-# Every target creates .venv on first use: torch 2.13.0 (the CPU wheel) first, then the package with its test, docs and
-# cluster (Ray, for the benchmark runner's test) extras.
+# Every target creates .venv on first use: torch 2.13.0 (the CPU wheel) first, then the package with its test, docs,
+# cluster (Ray, for the benchmark runner's test), export (ONNX, for sb3_mvrl.export) and release (build, twine) extras.
 VENV ?= .venv
 PYTHON := $(VENV)/bin/python
 SEED ?= 1
 # Extra sphinx-build options, e.g. SPHINXOPTS="-W --keep-going" as in CI
 SPHINXOPTS ?=
 
-.PHONY: setup train test lint format docs
+.PHONY: setup train test lint format docs wheel-smoke
 
 setup: $(VENV)/.installed
 
@@ -14,7 +14,7 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(PYTHON) || python3 -m venv $(VENV)
 	$(PYTHON) -m pip install --quiet --upgrade pip
 	$(PYTHON) -m pip install --quiet torch==2.13.0
-	$(PYTHON) -m pip install --quiet -e ".[tests,docs,cluster]"
+	$(PYTHON) -m pip install --quiet -e ".[tests,docs,cluster,export,release]"
 	touch $@
 
 # Trains MVRL on PendulumNoVel-v1 (30k steps, the quick suite's job) and prints its final evaluation returns
@@ -35,3 +35,8 @@ lint: setup
 format: setup
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
+
+# Builds the sdist and the wheel, checks them with twine, and runs the quick start and a short RL Zoo training from the
+# wheel installed in a fresh venv (.ci/wheel_smoke)
+wheel-smoke: setup
+	PYTHON=$(abspath $(PYTHON)) bash .ci/wheel_smoke
