@@ -8,6 +8,8 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_mvrl.common.checks import check_cluster_sample_ratio, check_history_length, check_optimize_memory_usage
+
 # Cluster labels: -1 (unlabelled) or a cluster index, so at most MAX_CLUSTERS clusters
 LABEL_DTYPE = np.int16
 MAX_CLUSTERS = int(np.iinfo(LABEL_DTYPE).max) + 1
@@ -77,16 +79,9 @@ class MultiViewReplayBuffer(ReplayBuffer):
         history_length: int = 15,
         cluster_sample_ratio: float = 0.0,
     ):
-        if optimize_memory_usage:
-            raise ValueError(
-                "MultiViewReplayBuffer does not support optimize_memory_usage=True: the terminal observation of an "
-                "episode would be overwritten by the first observation of the next one. Pass optimize_memory_usage=False "
-                "(the buffer already stores each transition once, whatever the history length)."
-            )
-        if history_length < 1:
-            raise ValueError(f"history_length must be at least 1, got {history_length}.")
-        if not 0.0 <= cluster_sample_ratio <= 1.0:
-            raise ValueError(f"cluster_sample_ratio must be in [0, 1], got {cluster_sample_ratio}.")
+        check_optimize_memory_usage(optimize_memory_usage)
+        check_history_length(history_length)
+        check_cluster_sample_ratio(cluster_sample_ratio)
         super().__init__(
             buffer_size,
             observation_space,
