@@ -1,5 +1,5 @@
 """
-RL Zoo (rl-zoo3) integration: importing this module adds the algorithms ``mvrl`` and ``td3_history`` to the
+RL Zoo (rl-zoo3) integration: importing this module adds the algorithms ``mvrl``, ``mvsac`` and ``td3_history`` to the
 RL Zoo, with their Optuna samplers, and makes sb3_mvrl's hyperparameter files the default (see ``docs/zoo.md``).
 
 Command line: ``python -m sb3_mvrl.zoo train|enjoy|record_video|plot ...`` or, from a checkout,

@@ -15,7 +15,7 @@ PLOTS = ("all_plots", "plot_from_file", "plot_train")
 PROG = "python -m sb3_mvrl.zoo"
 USAGE = f"""usage: {PROG} COMMAND [OPTIONS]
 
-Runs an RL Zoo script with the algorithms mvrl and td3_history added, the sb3_mvrl task ids registered and
+Runs an RL Zoo script with the algorithms mvrl, mvsac and td3_history added, the sb3_mvrl task ids registered and
 sb3_mvrl's hyperparameter files as the default. Each command takes the options of the RL Zoo script
 (COMMAND -h lists them).
 

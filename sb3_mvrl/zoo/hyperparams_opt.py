@@ -1,4 +1,4 @@
-"""Optuna sampler of MVRL hyperparameters for the RL Zoo's ``-optimize``."""
+"""Optuna sampler of MVRL and MVSAC hyperparameters for the RL Zoo's ``-optimize``."""
 
 import os
 import socket
@@ -40,7 +40,7 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     Used on freshly sampled values and, by the RL Zoo's ``--trial-id``, on the params of a stored trial.
 
     :param sampled_params: the trial's params (``one_minus_gamma``, ``batch_size_pow``, ``net_arch`` name, ...)
-    :return: keyword arguments for ``MVRL``
+    :return: keyword arguments for ``MVRL`` or ``MVSAC``
     """
     hyperparams = dict(sampled_params)
     names = (
@@ -71,7 +71,8 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
 
 def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
-    Sampler for MVRL hyperparams, with the signature of the RL Zoo's samplers.
+    Sampler for MVRL and MVSAC hyperparams, with the signature of the RL Zoo's samplers: the multi-view settings
+    and the ones that both algorithms share (neither samples anything of its own update).
 
     The sampled ``policy_kwargs`` replace those of the hyperparameter file, as for the RL Zoo's own algorithms.
     Clustering is off in about half of the trials, as by default; ``cluster_freq`` is the file's, which is a

@@ -1,4 +1,4 @@
-"""Runtime additions to the RL Zoo: the MVRL algorithms, their Optuna samplers and our hyperparameter files."""
+"""Runtime additions to the RL Zoo: the multi-view algorithms, their Optuna samplers and our hyperparameter files."""
 
 import contextlib
 import functools
@@ -16,11 +16,12 @@ from stable_baselines3 import TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_mvrl.mvrl import MVRL
+from sb3_mvrl.mvsac import MVSAC
 from sb3_mvrl.zoo.hyperparams_opt import convert_mvrl_params, sample_mvrl_params
 
 # Algorithm names added to the RL Zoo. "td3_history" is TD3 on HistoryWrapper observations (the frame-stack
 # baseline): a name of its own gives it its own log folder and hyperparameter file.
-ZOO_ALGOS: dict[str, type[BaseAlgorithm]] = {"mvrl": MVRL, "td3_history": TD3}
+ZOO_ALGOS: dict[str, type[BaseAlgorithm]] = {"mvrl": MVRL, "mvsac": MVSAC, "td3_history": TD3}
 # Set to a folder to use its ``{algo}.yml`` files instead of the ones shipped with sb3_mvrl
 HYPERPARAMS_ENV_VAR = "SB3_MVRL_HYPERPARAMS"
 _PATCHED = "_sb3_mvrl_patched"
@@ -28,7 +29,7 @@ _PATCHED = "_sb3_mvrl_patched"
 
 def hyperparams_folder() -> Path:
     """
-    Folder of the hyperparameter files (``mvrl.yml``, ``td3.yml``, ``sac.yml``, ``td3_history.yml``).
+    Folder of the hyperparameter files (``mvrl.yml``, ``mvsac.yml``, ``td3.yml``, ``sac.yml``, ``td3_history.yml``).
 
     The top-level ``hyperparams/`` of the repository is the only copy: ``sb3_mvrl/zoo/hyperparams`` links to it
     in a checkout and holds it in a built wheel. Where links are not supported the checkout folder is found
@@ -118,7 +119,7 @@ def _patch_default_config() -> None:
 
 def register() -> None:
     """
-    Add MVRL and ``td3_history`` to the RL Zoo (algorithms, Optuna samplers, hyperparameter converters) and make
+    Add MVRL, MVSAC and ``td3_history`` to the RL Zoo (algorithms, Optuna samplers, hyperparameter converters) and make
     our hyperparameter files the default. Idempotent; the RL Zoo's own files are not modified.
 
     The RL Zoo's modules share one ``ALGOS`` dict and one sampler dict, so updating them in place reaches
@@ -126,9 +127,12 @@ def register() -> None:
     its arguments, since ``--algo`` choices are read from ``ALGOS`` then.
     """
     utils.ALGOS.update(ZOO_ALGOS)
-    hyperparams_opt.HYPERPARAMS_SAMPLER.update({"mvrl": sample_mvrl_params, "td3_history": hyperparams_opt.sample_td3_params})
+    # MVSAC samples the multi-view settings as MVRL does (neither samples anything of its own update)
+    hyperparams_opt.HYPERPARAMS_SAMPLER.update(
+        {"mvrl": sample_mvrl_params, "mvsac": sample_mvrl_params, "td3_history": hyperparams_opt.sample_td3_params}
+    )
     hyperparams_opt.HYPERPARAMS_CONVERTER.update(
-        {"mvrl": convert_mvrl_params, "td3_history": hyperparams_opt.convert_offpolicy_params}
+        {"mvrl": convert_mvrl_params, "mvsac": convert_mvrl_params, "td3_history": hyperparams_opt.convert_offpolicy_params}
     )
     _patch_default_config()
 

@@ -1,0 +1,390 @@
+"""MVSAC: SAC's updates on the multi-view policy; the tests that hold for MVRL too are shared with it."""
+
+import argparse
+import inspect
+import os
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+import yaml
+from conftest import TINY_POLICY
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_mvrl import MVRL, MVSAC, MultiViewSACPolicy
+from sb3_mvrl.common.policies import POLICY_OPTIONS, MultiViewBasePolicy
+from sb3_mvrl.mvrl.policies import VIEWS, MultiViewPolicy
+
+ALGOS = [MVRL, MVSAC]
+ROOT = Path(__file__).resolve().parents[1]
+# Tiny networks, a short window and small batches: tests of behaviour, not of learning (except the learning check)
+TINY = dict(learning_starts=30, batch_size=16, buffer_size=1_000, history_length=4, policy_kwargs=TINY_POLICY, device="cpu")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # Tiny networks: more threads only contend for the cores
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def tiny(algo, env="Pendulum-v1", **kwargs):
+    return algo("MlpMultiViewPolicy", env, **{**TINY, **kwargs})
+
+
+class RecallEnv(gym.Env):
+    """
+    A cue of -1 or 1 is shown at the first step only; the reward of each of the 3 later steps is minus the squared
+    distance of the action from the cue. A memoryless policy cannot do better than -3 per episode (action 0); one
+    that remembers the cue gets 0.
+    """
+
+    observation_space = spaces.Box(-1, 1, (2,), dtype=np.float32)
+    action_space = spaces.Box(-1, 1, (1,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.cue, self.t = float(self.np_random.choice([-1.0, 1.0])), 0
+        return np.array([self.cue, 1.0], dtype=np.float32), {}
+
+    def step(self, action):
+        reward = -float((action[0] - self.cue) ** 2) if self.t > 0 else 0.0
+        self.t += 1
+        return np.zeros(2, dtype=np.float32), reward, False, self.t >= 4, {}
+
+
+def recall_return(algo, views, budget: int) -> float:
+    policy_kwargs = dict(net_arch=[32], history_hidden_size=16, present_dim=16, future_dim=8, views=views)
+    model = algo(
+        "MlpMultiViewPolicy",
+        make_vec_env(RecallEnv, n_envs=1, seed=0),
+        history_length=4,
+        gamma=0.5,
+        learning_rate=3e-3,
+        learning_starts=100,
+        batch_size=64,
+        policy_kwargs=policy_kwargs,
+        seed=0,
+        device="cpu",
+    )
+    model.learn(budget)
+    return evaluate_policy(model, make_vec_env(RecallEnv, n_envs=1, seed=1), n_eval_episodes=20)[0]
+
+
+def test_mvsac_learns_a_task_that_needs_memory_and_fails_without_history():
+    # Deterministic evaluation: memoryless at best -3, the cue remembered 0
+    assert recall_return(MVSAC, VIEWS, 800) > -1.0
+    assert recall_return(MVSAC, ("present", "future"), 800) < -2.0
+
+
+def parameters_after_training(algo, seed: int, **kwargs) -> list[th.Tensor]:
+    model = tiny(algo, make_vec_env("Pendulum-v1", n_envs=2), seed=seed, **kwargs)
+    model.learn(100)
+    return [p.detach().clone() for p in model.policy.parameters()]
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("kwargs", [{}, dict(cluster_freq=40, cluster_sample_ratio=0.5)])
+def test_same_seed_same_parameters_with_two_envs(algo, kwargs):
+    first, second, other = (parameters_after_training(algo, seed, **kwargs) for seed in (7, 7, 8))
+    assert all(th.equal(a, b) for a, b in zip(first, second, strict=True))
+    assert not all(th.equal(a, b) for a, b in zip(first, other, strict=True))
+
+
+def test_callbacks_vecnormalize_tensorboard(tmp_path):
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=2, seed=0))
+    eval_env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=1), training=False, norm_reward=False)
+    eval_callback = EvalCallback(eval_env, eval_freq=40, n_eval_episodes=1, log_path=str(tmp_path / "eval"), verbose=0)
+    checkpoint = CheckpointCallback(save_freq=40, save_path=str(tmp_path / "ckpt"), name_prefix="mvsac")
+    model = tiny(MVSAC, env, train_freq=(2, "step"), gradient_steps=3, tensorboard_log=str(tmp_path / "tb"), seed=0)
+    model.learn(160, callback=[eval_callback, checkpoint], progress_bar=True)
+    # 2 envs, 2 steps per rollout, 3 gradient steps after each rollout once learning started
+    assert model._n_updates == 3 * len(range(32, 161, 4))
+    np.testing.assert_array_equal(np.load(tmp_path / "eval" / "evaluations.npz")["timesteps"], [80, 160])
+    assert sorted(os.listdir(tmp_path / "ckpt")) == ["mvsac_160_steps.zip", "mvsac_80_steps.zip"]
+    assert [f for _, _, files in os.walk(tmp_path / "tb") for f in files if f.startswith("events.out")]
+    # No episode ended (Pendulum's last 200 steps), so nothing was dumped: the last train() call's values are there
+    for name in ("actor_loss", "critic_loss", "future_loss", "ent_coef", "ent_coef_loss"):
+        assert f"train/{name}" in model.logger.name_to_value, name
+
+
+@pytest.mark.parametrize("ent_coef", ["auto_0.5", 0.05])
+def test_save_load_is_exact(tmp_path, ent_coef):
+    model = tiny(MVSAC, make_vec_env("Pendulum-v1", n_envs=2, seed=0), ent_coef=ent_coef, seed=0)
+    model.learn(80)
+    model.save(tmp_path / "model")
+    loaded = MVSAC.load(tmp_path / "model", env=make_vec_env("Pendulum-v1", n_envs=2, seed=0))
+    for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
+        assert th.equal(a, b), name
+    for name in ("actor", "critic"):
+        saved, restored = getattr(model, name).optimizer.state_dict(), getattr(loaded, name).optimizer.state_dict()
+        for key in saved["state"]:
+            for field in saved["state"][key]:
+                assert th.equal(saved["state"][key][field], restored["state"][key][field]), (name, key, field)
+    assert loaded.target_entropy == model.target_entropy == -1.0
+    if isinstance(ent_coef, str):
+        assert th.equal(loaded.log_ent_coef, model.log_ent_coef) and loaded.log_ent_coef.requires_grad
+        # The loaded optimizer steps the loaded coefficient, from the saved moments
+        assert loaded.ent_coef_optimizer.param_groups[0]["params"][0] is loaded.log_ent_coef
+        saved, restored = model.ent_coef_optimizer.state_dict(), loaded.ent_coef_optimizer.state_dict()
+        for field in saved["state"][0]:
+            assert th.equal(saved["state"][0][field], restored["state"][0][field])
+    else:
+        assert loaded.ent_coef_optimizer is None and loaded.ent_coef_tensor.item() == pytest.approx(0.05)
+    # The training windows are saved with the model
+    for a, b in zip(model._history, loaded._history, strict=True):
+        np.testing.assert_array_equal(a, b)
+    obs = np.zeros((2, 3), dtype=np.float32)
+    expected = model.predict(obs, state=model._history, deterministic=True)
+    actual = loaded.predict(obs, state=loaded._history, deterministic=True)
+    np.testing.assert_array_equal(expected[0], actual[0])
+    loaded.learn(40, reset_num_timesteps=False)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_predict_state_is_the_window_that_training_sees(algo):
+    # Pendulum's episodes last 200 steps: no episode ends in these 60 steps, so the windows run on
+    model = tiny(algo, make_vec_env("Pendulum-v1", n_envs=2, seed=0), seed=0)
+    model.learn(60)
+    buffer = model.replay_buffer
+    newest = np.full(2, buffer.pos - 1)
+    data = buffer.get_samples(newest, np.arange(2))
+    # What the policy acts on next in training is the stored transitions' next windows
+    for name, training in zip(("observations", "actions", "mask"), model._history, strict=True):
+        np.testing.assert_array_equal(getattr(data, f"next_history_{name}").numpy(), training)
+    # predict takes those windows as its state and acts as the actor does on the features that training computes
+    action, state = model.predict(data.next_observations.numpy(), state=model._history, deterministic=True)
+    policy = model.policy
+    with th.no_grad():
+        features = policy.actor_features(
+            data.next_observations, data.next_history_observations, data.next_history_actions, data.next_history_mask
+        )
+        expected = policy._actor_action(features, deterministic=True)
+    np.testing.assert_allclose(policy.scale_action(action), expected.numpy(), rtol=1e-5, atol=1e-6)
+    # The state it returns is the window one step on
+    np.testing.assert_array_equal(state[0][:, :-1], model._history.observations[:, 1:])
+    np.testing.assert_array_equal(state[0][:, -1], data.next_observations.numpy())
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("share", [True, False])
+def test_actor_loss_leaves_the_shared_encoder_without_gradient(algo, share):
+    policy_kwargs = {**TINY_POLICY, "share_features_extractor": share}
+    model = tiny(algo, learning_starts=10**9, policy_kwargs=policy_kwargs, seed=0)
+    model.learn(40)
+    data = model.replay_buffer.sample(16)
+    losses = {name: [] for name in model._loss_names}
+    extra = {"ent_coef": th.exp(model.log_ent_coef.detach())} if algo is MVSAC else {}
+    critic_encoder = list(model.critic.features_extractor.parameters())
+    # The actor loss alone, with a backward pass over every parameter: nothing of it reaches the critic's encoder
+    model.policy.zero_grad(set_to_none=True)
+    features = model.critic.features_extractor(*model._current_inputs(data)).detach()
+    actor_features = features if share else model.policy.actor_features(*model._current_inputs(data))
+    model._actor_loss(features, actor_features, losses, **extra).backward()
+    assert all(p.grad is None or not p.grad.any() for p in critic_encoder)
+    # ... while the actor's MLP (and its own encoder, unshared) gets one
+    head = [p for name, p in model.actor.named_parameters() if not name.startswith("features_extractor")]
+    assert any(p.grad is not None and p.grad.any() for p in head)
+    if not share:
+        assert any(p.grad is not None and p.grad.any() for p in model.actor.features_extractor.parameters())
+    # A whole update: the critic step's gradients on the encoder are what its optimizer steps on, and the actor
+    # step leaves every gradient of the critic as the critic step left it
+    model.policy.zero_grad(set_to_none=True)
+    critic_features, future_targets = model._critic_step(data, model._target_q_values(data, **extra), losses)
+    after_critic = [None if p.grad is None else p.grad.clone() for p in model.critic.parameters()]
+    assert any(g is not None and g.any() for g in after_critic[: len(critic_encoder)])
+    model._actor_step(data, critic_features, future_targets, losses, **extra)
+    for before, parameter in zip(after_critic, model.critic.parameters(), strict=True):
+        assert (before is None and parameter.grad is None) or th.equal(before, parameter.grad)
+
+
+@pytest.mark.parametrize("ent_coef, learned, initial", [("auto", True, 1.0), ("auto_0.1", True, 0.1), (0.05, False, 0.05)])
+def test_ent_coef_forms(ent_coef, learned, initial):
+    model = tiny(MVSAC, ent_coef=ent_coef, seed=0)
+    if learned:
+        assert model.log_ent_coef.exp().item() == pytest.approx(initial)
+        assert model.ent_coef_optimizer is not None
+    else:
+        assert model.log_ent_coef is None and model.ent_coef_optimizer is None
+    model.learn(60)
+    logged = model.logger.name_to_value
+    if learned:
+        assert model.log_ent_coef.exp().item() != pytest.approx(initial)
+        assert "train/ent_coef_loss" in logged
+    else:
+        assert model.ent_coef_tensor.item() == pytest.approx(initial)
+        assert logged["train/ent_coef"] == pytest.approx(initial) and "train/ent_coef_loss" not in logged
+    # The learned coefficient's optimizer follows the learning-rate schedule, as the others do
+    if learned:
+        assert model.ent_coef_optimizer.param_groups[0]["lr"] == model.lr_schedule(model._current_progress_remaining)
+
+
+def test_target_entropy_defaults_to_minus_the_action_dimension():
+    env = gym.make("Pendulum-v1")
+    assert tiny(MVSAC, env).target_entropy == -1.0
+    assert tiny(MVSAC, env, target_entropy=-0.5).target_entropy == -0.5
+
+
+def test_targets_are_the_critics_and_move_every_target_update_interval():
+    model = tiny(MVSAC, learning_starts=10**9, target_update_interval=2, tau=0.1, seed=0)
+    model.learn(40)
+    assert not hasattr(model.policy, "actor_target")
+    targets, online = list(model.critic_target.parameters()), list(model.critic.parameters())
+    for update in range(1, 5):
+        before = [p.detach().clone() for p in targets]
+        model.train(gradient_steps=1, batch_size=16)
+        if update % 2:
+            assert all(th.equal(a, b) for a, b in zip(before, targets, strict=True)), update
+        else:
+            for old, new, source in zip(before, targets, online, strict=True):
+                th.testing.assert_close(new, old + 0.1 * (source.detach() - old))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"ent_coef": "auto_x"}, "the initial value after 'auto_' must be a positive number"),
+        ({"ent_coef": "auto_0"}, "the initial value after 'auto_' must be a positive number"),
+        ({"ent_coef": "manual"}, "ent_coef must be 'auto', 'auto_<initial value>'"),
+        ({"ent_coef": -0.1}, "ent_coef must be 'auto', 'auto_<initial value>'"),
+        ({"target_entropy": "high"}, "target_entropy must be 'auto'"),
+        ({"target_entropy": None}, "target_entropy must be 'auto'"),
+        ({"use_sde": True}, "Pass use_sde=False"),
+        ({"target_update_interval": 0}, "target_update_interval must be at least 1"),
+    ],
+)
+def test_bad_sac_inputs_raise_at_construction(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        tiny(MVSAC, **kwargs)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"history_length": 0}, "history_length must be at least 1"),
+        ({"optimize_memory_usage": True}, "optimize_memory_usage=False"),
+        ({"cluster_sample_ratio": 1.5}, "cluster_sample_ratio must be in"),
+        ({"future_coef": -1.0}, "future_coef must be non-negative"),
+        ({"policy_kwargs": {"history_length": 3}}, "set it once"),
+        ({"policy_kwargs": {"views": ("past",)}}, "views must be distinct names"),
+        ({"history_learning_rate": 0.0}, "history_learning_rate must be positive"),
+    ],
+)
+def test_bad_shared_inputs_raise_at_construction(algo, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        tiny(algo, **kwargs)
+
+
+VIEW_SETS = [VIEWS, VIEWS[:2], ("history", "future"), ("present", "future"), ("history",), ("present",)]
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("views", VIEW_SETS)
+def test_every_views_ablation_builds_and_trains(algo, views):
+    model = tiny(algo, learning_starts=20, policy_kwargs={**TINY_POLICY, "views": views}, seed=0)
+    before = [p.detach().clone() for p in model.critic.parameters()]
+    model.learn(22)
+    assert model.policy.views == views and model._n_updates == 2
+    assert any(not th.equal(a, b) for a, b in zip(before, model.critic.parameters(), strict=True))
+
+
+def test_history_learning_rate_reaches_the_history_groups():
+    model = tiny(MVSAC, history_learning_rate=1e-5, learning_starts=20, seed=0)
+    model.learn(22)
+    for optimizer in (model.actor.optimizer, model.critic.optimizer):
+        rates = {group.get("name"): group["lr"] for group in optimizer.param_groups}
+        assert rates.get("history", 1e-5) == 1e-5 and rates[None] == 3e-4
+    assert "history" in {group.get("name") for group in model.critic.optimizer.param_groups}
+
+
+def test_policy_options_have_one_home(tmp_path):
+    signature = inspect.signature(MultiViewBasePolicy.__init__).parameters
+    fixed = {"self", "observation_space", "action_space", "lr_schedule", "optimizer_class", "optimizer_kwargs"}
+    assert set(signature) - fixed - {"normalize_images"} == set(POLICY_OPTIONS)
+    # Every option other than its default survives save and load, for both algorithms' policies
+    changed = dict(
+        net_arch=[8, 8],
+        activation_fn=th.nn.Tanh,
+        views=VIEWS,
+        history_hidden_size=6,
+        history_chunk_size=2,
+        history_grad_steps=3,
+        present_dim=5,
+        future_dim=7,
+        future_action=True,
+        future_features=False,
+        future_trains_present=False,
+        history_gain=0.5,
+        history_symlog=False,
+        history_unit_scale=True,
+        normalize_future=True,
+        future_symlog=False,
+        share_features_extractor=False,
+        n_critics=3,
+    )
+    assert set(changed) | {"history_length"} == set(POLICY_OPTIONS)
+    for algo, policy_class in ((MVRL, MultiViewPolicy), (MVSAC, MultiViewSACPolicy)):
+        model = tiny(algo, policy_kwargs=changed)
+        assert isinstance(model.policy, policy_class)
+        model.save(tmp_path / algo.__name__)
+        loaded = algo.load(tmp_path / algo.__name__).policy
+        for name in POLICY_OPTIONS:
+            assert getattr(loaded, name) == getattr(model.policy, name), name
+        assert loaded.history_length == 4 and loaded.n_critics == 3
+
+
+def test_predict_is_stochastic_unless_deterministic():
+    model = tiny(MVSAC, seed=0)
+    obs = np.zeros((1, 3), dtype=np.float32)
+    samples = {float(model.predict(obs)[0][0, 0]) for _ in range(5)}
+    assert len(samples) > 1
+    assert len({float(model.predict(obs, deterministic=True)[0][0, 0]) for _ in range(3)}) == 1
+
+
+def test_zoo_file_covers_every_mvrl_entry_with_sac_settings():
+    def load(name):
+        with open(ROOT / "hyperparams" / f"{name}.yml") as file:
+            return yaml.safe_load(file)
+
+    mvsac, mvrl, sac = load("mvsac"), load("mvrl"), load("sac")
+    assert set(mvsac) == set(mvrl)
+    for env_id, entry in mvsac.items():
+        assert entry["policy"] == "MlpMultiViewPolicy"
+        assert entry["n_timesteps"] == mvrl[env_id]["n_timesteps"]
+        for name in ("gamma", "learning_rate", "learning_starts", "buffer_size"):
+            assert entry.get(name) == sac.get(env_id, sac["HalfCheetah-v5"]).get(name), (env_id, name)
+        # Clustering, if turned on, runs at least 5 times within the budget
+        assert entry["n_timesteps"] // entry.get("cluster_freq", 100_000) >= 5
+    assert (ROOT / "sb3_mvrl" / "zoo" / "hyperparams" / "mvsac.yml").is_file()
+
+
+@pytest.mark.parametrize("env_id", ["PendulumNoVel-v1", "HalfCheetahNoVel-v5", "MountainCarContinuous-v0"])
+def test_zoo_entry_builds_and_the_sampler_builds_mvsac(env_id, tmp_path):
+    import optuna
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
+    from rl_zoo3.utils import ALGOS
+
+    import sb3_mvrl.zoo  # noqa: F401  (our files become the default)
+
+    manager = ExperimentManager(
+        argparse.Namespace(), "mvsac", env_id, str(tmp_path), n_timesteps=1, eval_freq=-1, hyperparams={"buffer_size": 10}
+    )
+    assert manager.config == str(ROOT / "hyperparams" / "mvsac.yml")
+    model, _ = manager.setup_experiment()
+    assert isinstance(model, ALGOS["mvsac"]) and ALGOS["mvsac"] is MVSAC
+    model.learn(1)
+    model.get_env().close()
+    if env_id == "PendulumNoVel-v1":
+        trial = optuna.create_study().ask()
+        kwargs = HYPERPARAMS_SAMPLER["mvsac"](trial, 1, 1, {})
+        tiny(MVSAC, **{k: v for k, v in kwargs.items() if k not in ("history_length", "batch_size")})
