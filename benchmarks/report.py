@@ -22,7 +22,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 BASELINES = ("td3", "sac", "td3_history", "ppo_lstm")
 # The order of the algorithms in tables and plots
-ORDER = ("mvrl", "mvrl_clustering", *BASELINES, "oracle")
+ORDER = ("mvrl", "mvrl_clustering", "mvsac", *BASELINES, "oracle")
 # The suites' own MVRL runs that the ablation tables show beside its variants
 ABLATION_REFERENCES = ("mvrl", "mvrl_clustering")
 # The mujoco suite's partially observed tasks, aggregated across, and with their fully observed originals, the no-regret

@@ -65,7 +65,7 @@ class Job:
     """
     One training run.
 
-    :param algo: the RL Zoo algorithm (``mvrl``, ``td3``, ``sac``, ``td3_history``, ``ppo_lstm``)
+    :param algo: the RL Zoo algorithm (``mvrl``, ``mvsac``, ``td3``, ``sac``, ``td3_history``, ``ppo_lstm``)
     :param env: the env id
     :param seed: the training seed (the RL Zoo seeds the evaluation env with it too)
     :param steps: training steps
@@ -339,17 +339,19 @@ def suite_jobs(suite: str) -> list[Job]:
     :return: the jobs
     """
     if suite == "quick":
-        algos = ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "ppo_lstm"]
+        algos = ["mvrl", "mvrl_clustering", "mvsac", "td3", "sac", "td3_history", "ppo_lstm"]
         return [suite_job(algo, "PendulumNoVel-v1", seed, 30_000) for seed in range(1, 6) for algo in algos]
     if suite == "mujoco":
         envs = ["HalfCheetahNoVel-v5", "HopperNoVel-v5", "Walker2dFlicker-v5"]
         # Five seeds, for rliable's IQM and probability of improvement (seeds 4 and 5 came after 1 to 3)
-        jobs = mujoco_jobs(envs, MUJOCO_SEEDS, ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"])
-        # No regret: MVRL on the fully observed originals, beside the oracle's runs
-        return jobs + mujoco_jobs([base_env_id(env) for env in envs], MUJOCO_SEEDS, ["mvrl"])
+        algos = ["mvrl", "mvrl_clustering", "mvsac", "td3", "sac", "td3_history", "oracle"]
+        jobs = mujoco_jobs(envs, MUJOCO_SEEDS, algos)
+        # No regret: MVRL on the fully observed originals, beside the oracle's runs; MVSAC beside SAC on HalfCheetah-v5
+        jobs += mujoco_jobs([base_env_id(env) for env in envs], MUJOCO_SEEDS, ["mvrl"])
+        return jobs + mujoco_jobs(["HalfCheetah-v5"], MUJOCO_SEEDS, ["mvsac", "sac"])
     if suite == "full":
         envs = [f"{body}{variant}-v5" for body in ("HalfCheetah", "Hopper", "Walker2d", "Ant") for variant in VARIANTS]
-        algos = ["mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"]
+        algos = ["mvrl", "mvrl_clustering", "mvsac", "td3", "sac", "td3_history", "oracle"]
         return mujoco_jobs(envs, [1, 2, 3, 4, 5], algos, 1_000_000, "full")
     if suite == "ablation":
         return ablation_jobs()

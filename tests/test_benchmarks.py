@@ -36,7 +36,19 @@ def test_hyperparams_arguments_merge_policy_kwargs():
 
 def test_suites():
     mujoco = run.suite_jobs("mujoco")
-    assert {job.folder.parts[0] for job in mujoco} == {"mvrl", "mvrl_clustering", "td3", "sac", "td3_history", "oracle"}
+    assert {job.folder.parts[0] for job in mujoco} == {
+        "mvrl",
+        "mvrl_clustering",
+        "mvsac",
+        "td3",
+        "sac",
+        "td3_history",
+        "oracle",
+    }
+    # MVSAC's no-regret check is against SAC, on HalfCheetah-v5
+    assert {job.env for job in mujoco if job.algo in ("mvsac", "sac") and job.env == run.base_env_id(job.env)} == {
+        "HalfCheetah-v5"
+    }
     # The oracle is TD3 on the fully observed original, and MVRL runs there too (the no-regret check)
     assert {job.env for job in mujoco if job.name == "oracle"} == {"HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"}
     assert {job.env for job in mujoco if job.algo == "mvrl"} >= {"HalfCheetah-v5", "HalfCheetahNoVel-v5"}
@@ -375,10 +387,13 @@ def test_mujoco_dry_run_lists_seeds_4_and_5(tmp_path: Path):
         "oracle/Hopper-v5_5",
         "mvrl/Walker2d-v5_5",
         "mvrl_clustering/HopperNoVel-v5_4",
+        "mvsac/Walker2dFlicker-v5_5",
+        "sac/HalfCheetah-v5_4",
     ):
         assert f"todo  {folder}  100000 steps" in output
-    # Five algorithms on the three tasks, the oracle and MVRL on their three originals, on seeds 1 to 5
-    assert output.splitlines()[-1] == f"0 of {5 * (3 * 5 + 3 + 3)} done"
+    # Six algorithms on the three tasks, the oracle and MVRL on their three originals, MVSAC and SAC on HalfCheetah-v5,
+    # on seeds 1 to 5
+    assert output.splitlines()[-1] == f"0 of {5 * (3 * 6 + 3 + 3 + 2)} done"
 
 
 # Final returns of the synthetic aggregate: MVRL's normalised scores are 0.1 to 1.5 in steps of 0.1 (5 seeds x 3 tasks)
