@@ -1,5 +1,6 @@
 """
-Training throughput and replay memory of MVRL against SB3 TD3, measured side by side in one process.
+Training throughput and replay memory of MVRL against SB3 TD3 (and with ``--sac`` of MVSAC against SB3 SAC), measured
+side by side in one process.
 
 Both use the same MLP sizes and batch size on the same env. After a warm-up past ``learning_starts``, the
 two models train in alternating chunks of ``--chunk`` steps, so that load from other processes on the
@@ -8,6 +9,7 @@ step and one gradient step each; with ``--n-envs N``, a step of N envs and one g
 
     python benchmarks/throughput.py --env HalfCheetah-v5 --threads 1
     python benchmarks/throughput.py --env HalfCheetah-v5 --threads 1 --n-envs 4
+    python benchmarks/throughput.py --env HalfCheetah-v5 --threads 1 --sac
 """
 
 import argparse
@@ -19,12 +21,12 @@ from typing import Any
 import numpy as np
 import torch as th
 from results_io import append_result, commit, machine
-from stable_baselines3 import TD3
+from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_mvrl import MVRL
+from sb3_mvrl import MVRL, MVSAC
 
 
 def buffer_bytes_per_transition(model: BaseAlgorithm) -> float:
@@ -43,7 +45,10 @@ def main() -> None:
     parser.add_argument("--net-arch", type=int, nargs="+", default=[400, 300])
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--n-envs", type=int, default=1, help="envs stepped together (one gradient step per env step)")
-    parser.add_argument("--mvrl-kwargs", type=json.loads, default={}, help="JSON, e.g. '{\"history_length\": 8}'")
+    parser.add_argument("--sac", action="store_true", help="also MVSAC against SB3 SAC (the same nets, batch and env)")
+    parser.add_argument(
+        "--mvrl-kwargs", type=json.loads, default={}, help="JSON, for MVRL and MVSAC, e.g. '{\"history_length\": 8}'"
+    )
     parser.add_argument("--out", type=Path, default=None, help="append the result as a JSON line")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -66,6 +71,9 @@ def main() -> None:
         ),
         "mvrl": MVRL("MlpMultiViewPolicy", env(), policy_kwargs=policy_kwargs, **common, **mvrl_kwargs),
     }
+    if args.sac:
+        models["sac"] = SAC("MlpPolicy", env(), policy_kwargs=dict(net_arch=args.net_arch), **common)
+        models["mvsac"] = MVSAC("MlpMultiViewPolicy", env(), policy_kwargs=policy_kwargs, **common, **mvrl_kwargs)
     for model in models.values():
         model.learn(common["learning_starts"] + 200)
     seconds: dict[str, list[float]] = {name: [] for name in models}
@@ -87,9 +95,10 @@ def main() -> None:
         "all_chunks": {name: [round(v, 2) for v in values] for name, values in seconds.items()},
         "bytes_per_transition": {name: buffer_bytes_per_transition(model) for name, model in models.items()},
     }
-    for reference in ("td3", "td3_foreach"):
-        ratio = result["s_per_1000_steps"][reference] / result["s_per_1000_steps"]["mvrl"]
-        result[f"throughput_ratio_mvrl_over_{reference}"] = round(ratio, 3)
+    pairs = [("mvrl", "td3"), ("mvrl", "td3_foreach"), *([("mvsac", "sac")] if args.sac else [])]
+    for name, reference in pairs:
+        ratio = result["s_per_1000_steps"][reference] / result["s_per_1000_steps"][name]
+        result[f"throughput_ratio_{name}_over_{reference}"] = round(ratio, 3)
     print(json.dumps(result, indent=2))
     if args.out is not None:
         append_result(args.out, result)
