@@ -94,7 +94,7 @@ def mvrl_parts(model: MVRL, batch_size: int) -> dict[str, Callable[[], Any]]:
     """
     data = model.replay_buffer.sample(batch_size)
     losses: dict[str, list[th.Tensor]] = {"actor_loss": [], "critic_loss": [], "future_loss": []}
-    features, future_targets = model._critic_step(data, losses)
+    features, future_targets = model._critic_step(data, model._target_q_values(data), losses)
     current = (data.observations, data.history_observations, data.history_actions, data.history_mask)
 
     def encoder() -> None:
@@ -112,7 +112,7 @@ def mvrl_parts(model: MVRL, batch_size: int) -> dict[str, Callable[[], Any]]:
         "sample": lambda: model.replay_buffer.sample(batch_size),
         "target": lambda: model._target_q_values(data),
         "encoder": encoder,
-        "critic": clear(lambda: model._critic_step(data, losses)),
+        "critic": clear(lambda: model._critic_step(data, model._target_q_values(data), losses)),
         "actor": clear(lambda: model._actor_step(data, features, future_targets, losses)),
         "polyak": polyak,
     }
