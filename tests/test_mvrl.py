@@ -440,7 +440,7 @@ def test_actor_step_updates_the_actor_as_a_full_backward_would_and_leaves_the_cr
     model = filled_model(env, policy_kwargs={**TINY_POLICY, **policy_kwargs})
     data = model.replay_buffer.sample(16)
     losses: dict[str, list[th.Tensor]] = {"actor_loss": [], "critic_loss": [], "future_loss": []}
-    features, future_targets = model._critic_step(data, losses)
+    features, future_targets = model._critic_step(data, model._target_q_values(data), losses)
     critic_grads = [None if p.grad is None else p.grad.clone() for p in model.critic.parameters()]
     saved = copy.deepcopy((model.policy.state_dict(), model.actor.optimizer.state_dict()))
 
