@@ -483,7 +483,7 @@ def test_future_symlog_compresses_only_the_next_observation(counting_env_fn, fut
         seen.append((next_observations.detach(), rewards.detach()))
         return future_loss(prediction, next_observations, rewards)
 
-    monkeypatch.setattr("sb3_mvrl.mvrl.mvrl.future_loss", recording_loss)
+    monkeypatch.setattr("sb3_mvrl.common.off_policy.future_loss", recording_loss)
     model.train(gradient_steps=4, batch_size=32)
     # The critic's head at each step, and the actor's action-free head at each actor update (policy_delay=2)
     assert len(seen) == 4 + (0 if future_action else 2)
@@ -542,7 +542,7 @@ def test_train_fits_the_heads_to_standardised_targets(counting_env_fn, monkeypat
         seen.append(th.cat([next_observations, rewards], dim=1).detach())
         return future_loss(prediction, next_observations, rewards)
 
-    monkeypatch.setattr("sb3_mvrl.mvrl.mvrl.future_loss", recording_loss)
+    monkeypatch.setattr("sb3_mvrl.common.off_policy.future_loss", recording_loss)
     model.train(gradient_steps=20, batch_size=64)
     # The critic's head at every step and the actor's own head at every actor update (policy_delay=2)
     assert len(seen) == 20 + 10
