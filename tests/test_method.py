@@ -423,28 +423,109 @@ def test_history_unit_scale_transforms_only_the_history_input(counting_env_fn, t
         assert th.equal(getattr(loaded.policy.history_scale, name), getattr(policy.history_scale, name)), name
 
 
-def test_unit_scale_changes_nothing_where_every_observation_is_small():
+@pytest.mark.parametrize(
+    "scaling",
+    [{"history_unit_scale": True}, {"history_unit_scale": True, "history_scale_bound": 2.0, "history_scale_fixed": True}],
+    ids=["running", "fixed"],
+)
+def test_unit_scale_changes_nothing_where_every_observation_is_small(scaling):
     # PendulumNoVel-v1 observes (cos, sin, 0): no dimension can exceed unit scale, so training is the same, bit for bit
     # (that the scale does act on larger inputs is test_history_unit_scale_transforms_only_the_history_input's part)
     models = []
-    for unit_scale in (True, False):
+    for policy_kwargs in (scaling, {}):
         model = MVRL(
             "MlpMultiViewPolicy",
             "PendulumNoVel-v1",
             learning_starts=100,
             buffer_size=1_000,
-            policy_kwargs={**SMALL_POLICY, "history_unit_scale": unit_scale},
+            policy_kwargs={**SMALL_POLICY, **policy_kwargs},
             seed=3,
             # Bit-identical runs: CUDA's GRU kernels are not deterministic
             device="cpu",
         )
         models.append(model.learn(300))
     scaled, plain = models
-    assert scaled.policy.history_scale.count.item() == 200 * scaled.batch_size
+    # Running: every batch of the 200 gradient steps; fixed: the steps stored when training started, once
+    fitted = scaled.learning_starts + 1 if scaled.policy.history_scale.fixed else 200 * scaled.batch_size
+    assert scaled.policy.history_scale.count.item() == fitted
     assert th.equal(scaled.policy.history_scale.scale(), th.ones(3))
     plain_parameters = dict(plain.policy.named_parameters())
     for name, parameter in scaled.policy.named_parameters():
         assert th.equal(parameter, plain_parameters[name]), name
+
+
+def test_unit_scale_bound_passes_dimensions_up_to_it():
+    scale = UnitScale(3, bound=2.0)
+    rng = np.random.default_rng(1)
+    # RMS 1.5 (at most the bound: read as it is), 10 (brought down to the bound: divided by 5) and 0 (a padded zero)
+    batch = rng.normal(loc=[1.5, 0.0, 0.0], scale=[1e-3, 10.0, 0.0], size=(8192, 3))
+    scale.update(th.as_tensor(batch, dtype=th.float32))
+    rms = np.sqrt((batch**2).mean(axis=0))
+    np.testing.assert_allclose(scale.scale().numpy(), [1.0, rms[1] / 2.0, 1.0], rtol=1e-4)
+    values = th.tensor([[1.7, -30.0, 0.0]])
+    scaled = scale(values)
+    assert scaled[0, 0].item() == values[0, 0].item() and scaled[0, 2].item() == 0.0
+    assert scaled[0, 1].item() == pytest.approx(-30.0 * 2.0 / rms[1], rel=1e-4)
+    # The bound of 1 is the running unit scale as it always was: max(1, RMS), bit for bit
+    unit = UnitScale(3)
+    unit.update(th.as_tensor(batch, dtype=th.float32))
+    assert th.equal(unit.scale(), th.sqrt(unit.mean.square() + unit.var).clamp(min=1.0))
+    with pytest.raises(ValueError, match="history_scale_bound>0"):
+        UnitScale(3, bound=0.0)
+
+
+def test_fixed_unit_scale_is_fitted_once_on_the_exploration_steps(counting_env_fn, tmp_path):
+    settings = {**SMALL_POLICY, "history_unit_scale": True, "history_scale_bound": 2.0, "history_scale_fixed": True}
+    model = make_model(counting_env_fn, n_envs=2, policy_kwargs=settings)
+    scale = model.policy.history_scale
+    assert scale.fixed and scale.bound == 2.0 and not scale.fitted
+    rng = np.random.default_rng(0)
+    stored = []
+    for _ in range(150):
+        obs = rng.normal(size=(2, 3)) * [0.5, 20.0, 1.0]
+        add(model, obs, obs, rng.uniform(-1, 1, size=(2, 2)), [0.0, 0.0], [False, False])
+        stored.append(obs)
+    # Every stored step of both envs, slot-major, as the samples are normalised (no VecNormalize here)
+    stored = np.concatenate(stored)
+    np.testing.assert_allclose(model.replay_buffer.stored_observations().numpy(), stored, rtol=1e-6)
+    model.train(gradient_steps=3, batch_size=32)
+    assert scale.count.item() == 300
+    np.testing.assert_allclose(scale.mean.numpy(), stored.mean(axis=0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(scale.var.numpy(), stored.var(axis=0), rtol=1e-4)
+    divisor = scale.scale().clone()
+    assert divisor[0].item() == 1.0 and divisor[2].item() == 1.0 and divisor[1].item() > 5.0
+    # Later steps, however large, change nothing: the scale stays the one fitted when training started
+    for _ in range(20):
+        obs = 100.0 * rng.normal(size=(2, 3))
+        add(model, obs, obs, rng.uniform(-1, 1, size=(2, 2)), [0.0, 0.0], [False, False])
+    model.train(gradient_steps=3, batch_size=32)
+    assert scale.count.item() == 300 and th.equal(scale.scale(), divisor)
+
+    # Saved and loaded exactly: the statistics, the bound, the fixed mode, and predict reads them alike
+    model.save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", env=model.get_env())
+    loaded_scale = loaded.policy.history_scale
+    assert loaded_scale.fixed and loaded_scale.bound == 2.0 and th.equal(loaded_scale.scale(), divisor)
+    assert loaded.policy.critic.features_extractor.history_scale is loaded_scale
+    observations = 20.0 * rng.normal(size=(2, 3)).astype(np.float32)
+    state = None
+    for _ in range(3):
+        action, state = model.predict(observations, state=state, deterministic=True)
+    loaded_state = None
+    for _ in range(3):
+        loaded_action, loaded_state = loaded.predict(observations, state=loaded_state, deterministic=True)
+    np.testing.assert_array_equal(action, loaded_action)
+    # Training on after the load keeps the fitted scale
+    loaded.set_logger(Logger(None, []))
+    loaded.replay_buffer = model.replay_buffer
+    loaded.train(gradient_steps=2, batch_size=32)
+    assert loaded_scale.count.item() == 300 and th.equal(loaded_scale.scale(), divisor)
+
+
+@pytest.mark.parametrize("settings", [{"history_scale_bound": 2.0}, {"history_scale_fixed": True}])
+def test_unit_scale_settings_need_the_unit_scale(counting_env_fn, settings):
+    with pytest.raises(ValueError, match="history_unit_scale=True"):
+        make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, **settings})
 
 
 @pytest.mark.parametrize(

@@ -216,6 +216,16 @@ class MultiViewReplayBuffer(ReplayBuffer):
         flat = np.arange(self.size() * self.n_envs)
         return flat // self.n_envs, flat % self.n_envs
 
+    def stored_observations(self, env: VecNormalize | None = None) -> th.Tensor:
+        """
+        Every stored observation, normalised as the samples are.
+
+        :param env: the VecNormalize wrapper whose statistics normalise them, if any
+        :return: (size * n_envs, obs_dim) on the buffer's device
+        """
+        observations = self.observations[: self.size()].reshape(self.size() * self.n_envs, -1)
+        return self.to_torch(self._normalize_obs(observations, env))
+
     def set_labels(self, labels: np.ndarray) -> None:
         """
         Label every stored transition with its cluster.

@@ -443,12 +443,16 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._update_learning_rate(self._optimizers())
         # Detached loss tensors, read once at the end: no host sync per gradient step
         losses: Losses = {name: [] for name in self._loss_names}
+        history_scale = self.policy.history_scale
+        if history_scale is not None and history_scale.fixed and not history_scale.fitted:
+            # Once, at the first update: the buffer then holds the learning_starts exploration steps
+            history_scale.fit(self.replay_buffer.stored_observations(self._vec_normalize_env))
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            if self.policy.history_scale is not None:
+            if history_scale is not None:
                 # Before the passes below, so that the encoders and their targets read this step's windows alike
-                self.policy.history_scale.update(data.observations)
+                history_scale.observe(data.observations)
             self._train_step(data, losses)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

@@ -48,6 +48,8 @@ POLICY_OPTIONS = (
     "activation_fn",
     *EXTRACTOR_OPTIONS,
     "history_unit_scale",
+    "history_scale_bound",
+    "history_scale_fixed",
     "normalize_future",
     "future_symlog",
     "share_features_extractor",
@@ -91,6 +93,10 @@ class MultiViewBasePolicy(BasePolicy):
     :param history_unit_scale: the history GRU reads each observed dimension divided by max(1, its running root
         mean square over the training batches) (:class:`UnitScale`, saved with the policy): large observations are
         brought to unit scale, small ones are read exactly as they are
+    :param history_scale_bound: with ``history_unit_scale``, the root mean square at and below which a dimension is
+        read as it is; a larger one is brought down to it
+    :param history_scale_fixed: with ``history_unit_scale``, the statistics are fitted once, from the replay buffer
+        when training starts (the ``learning_starts`` random-exploration steps), instead of from every training batch
     :param normalize_future: the future head predicts its targets standardised by their running mean and
         variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
     :param future_symlog: the future head predicts ``symlog`` of the next observation (the reward as it is):
@@ -127,6 +133,8 @@ class MultiViewBasePolicy(BasePolicy):
         history_gain: float = 1.0,
         history_symlog: bool = False,
         history_unit_scale: bool = False,
+        history_scale_bound: float = 1.0,
+        history_scale_fixed: bool = False,
         normalize_future: bool = False,
         future_symlog: bool = False,
         share_features_extractor: bool = True,
@@ -161,7 +169,12 @@ class MultiViewBasePolicy(BasePolicy):
             setattr(self, name, value)
         obs_dim = int(np.prod(observation_space.shape))
         # One instance for every encoder and target: they all read the window through the same statistics
-        self.history_scale = UnitScale(obs_dim) if history_unit_scale else None
+        if not history_unit_scale and (history_scale_bound != 1.0 or history_scale_fixed):
+            raise ValueError(
+                "history_scale_bound and history_scale_fixed set up history_unit_scale, which is off: pass "
+                "history_unit_scale=True or leave them at their defaults (1.0 and False)."
+            )
+        self.history_scale = UnitScale(obs_dim, history_scale_bound, history_scale_fixed) if history_unit_scale else None
         self.action_dim = int(np.prod(action_space.shape))
         self.extractor_kwargs = {
             **{name: options[name] for name in EXTRACTOR_OPTIONS},

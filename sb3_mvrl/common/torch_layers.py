@@ -119,21 +119,60 @@ class FutureTargetNorm(RunningMoments):
 
 class UnitScale(RunningMoments):
     """
-    Divides each dimension by ``max(1, its running root mean square)``: a dimension larger than unit scale
-    (a joint velocity) is brought down to it, one at or below unit scale (a joint angle) passes unchanged.
+    Divides each dimension by ``max(1, its root mean square / bound)``: a dimension larger than ``bound`` (a joint
+    velocity) is brought down to it, one at or below it (a joint angle) passes unchanged.
 
     Unlike standardising (VecNormalize, :class:`FutureTargetNorm`) it never amplifies a barely moving dimension,
     and unlike ``symlog`` it leaves small values exactly as they are, so on a task whose observations are
     all small it changes nothing; there is no shift either, so zeros (a window's padding) stay zeros.
 
+    The statistics either run (merged from every training batch) or, with ``fixed``, are fitted once, from the
+    replay buffer when training starts (the random-exploration phase of ``learning_starts``), and then kept: the
+    inputs that the GRU learns on do not drift as the policy reaches new states.
+
     :param dim: number of dimensions
+    :param bound: the root mean square at and below which a dimension passes unchanged
+    :param fixed: the statistics are fitted once (:meth:`fit`) instead of merged from every batch
     """
+
+    def __init__(self, dim: int, bound: float = 1.0, fixed: bool = False):
+        super().__init__(dim)
+        if not bound > 0:
+            raise ValueError(f"The unit scale's bound must be positive, got {bound}: pass history_scale_bound>0.")
+        self.bound = float(bound)
+        self.fixed = fixed
+
+    @property
+    def fitted(self) -> bool:
+        """
+        :return: whether the statistics hold any sample (a fixed scale is then final)
+        """
+        return bool(self.count.item() > 0)
+
+    def fit(self, values: th.Tensor) -> None:
+        """
+        Fit a fixed scale, once: later calls leave it as it is.
+
+        :param values: (n, dim) every observation stored when training starts
+        """
+        if not self.fitted:
+            self.update(values)
+
+    def observe(self, values: th.Tensor) -> None:
+        """
+        Merge a training batch into running statistics (a fixed scale ignores it).
+
+        :param values: (batch, dim)
+        """
+        if not self.fixed:
+            self.update(values)
 
     def scale(self) -> th.Tensor:
         """
-        :return: (dim,) the divisor of each dimension, at least 1 (exactly 1 before the first update)
+        :return: (dim,) the divisor of each dimension, at least 1: exactly 1 for every dimension at or below the bound
+            (and, with a bound of at least 1, for all of them before the first update)
         """
-        return th.sqrt(self.mean.square() + self.var).clamp(min=1.0)
+        return th.sqrt(self.mean.square() + self.var).clamp(min=self.bound) / self.bound
 
     def forward(self, values: th.Tensor) -> th.Tensor:
         """
@@ -141,6 +180,9 @@ class UnitScale(RunningMoments):
         :return: the values, each dimension divided by its scale
         """
         return values / self.scale().to(values.dtype)
+
+    def extra_repr(self) -> str:
+        return f"dim={self.mean.shape[0]}, bound={self.bound}, fixed={self.fixed}"
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
