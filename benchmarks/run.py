@@ -321,10 +321,21 @@ def tuning_jobs() -> list[Job]:
                 for seed in seeds
                 if seed != 100 or env != "Walker2d-v5"
             ]
-    return jobs + [
+    jobs += [
         Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
         for name, overrides in pendulum.items()
         for seed in (10, 11, 12)
+    ]
+    # MVSAC's encoder ownership (docs/design.md, "Who trains MVSAC's encoder"): one encoder trained by the critic and
+    # future losses, read detached by the actor (the default), against an encoder of the actor's own
+    ownership = {
+        "pendulum_mvsac_shared": {"policy_kwargs": {"share_features_extractor": True}},
+        "pendulum_mvsac_own_encoder": {"policy_kwargs": {"share_features_extractor": False}},
+    }
+    return jobs + [
+        Job("mvsac", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
+        for seed in (10, 11, 12)
+        for name, overrides in ownership.items()
     ]
 
 
