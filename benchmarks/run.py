@@ -176,6 +176,11 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
+# The second input-scaling candidate (docs/design.md, "The next candidate"): each observed dimension divided by
+# max(1, RMS / 2), the RMS fitted once on the exploration steps
+FIXED_SCALE: dict[str, Any] = {"history_unit_scale": True, "history_scale_bound": 2.0, "history_scale_fixed": True}
+
+
 def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
     """
     :param base: :data:`PUBLISHED`, :data:`REGRET_FIX`, :data:`NO_FUTURE` or :data:`WITH_FUTURE`
@@ -321,6 +326,17 @@ def tuning_jobs() -> list[Job]:
                 for seed in seeds
                 if seed != 100 or env != "Walker2d-v5"
             ]
+    # The next candidate, a scale fixed after exploration with a bound of 2 (docs/design.md), on the tasks where it acts.
+    # On HalfCheetahNoVel-v5, HopperNoVel-v5 and Hopper-v5 it fits a divisor of exactly 1 in every dimension on each
+    # tuning seed and trains bit for bit as the raw default (benchmarks/results/scale_check.jsonl): there the raw
+    # runs are its runs
+    fixed_scale = settings(DEFAULTS, policy_kwargs=FIXED_SCALE)
+    for env, prefix, seeds in (
+        ("Walker2dFlicker-v5", "flickerwalker", (100, 101, 102)),
+        ("Walker2d-v5", "walker", (100, 101)),
+        ("HalfCheetah-v5", "cheetah", (100, 101)),
+    ):
+        jobs += [Job("mvrl", env, seed, MUJOCO_STEPS, f"{prefix}_fixed_scale", fixed_scale, "tuning") for seed in seeds]
     jobs += [
         Job("mvrl", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
         for name, overrides in pendulum.items()

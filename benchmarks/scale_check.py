@@ -22,13 +22,10 @@ from typing import Any
 import numpy as np
 import torch as th
 from results_io import commit, machine
-from run import DEFAULTS, ROOT, Job, file_entry, hyperparams_arguments, settings
+from run import DEFAULTS, FIXED_SCALE, ROOT, Job, file_entry, hyperparams_arguments, settings
 from stable_baselines3.common.save_util import load_from_zip_file
 
 RESULTS = Path(__file__).resolve().parent / "results" / "scale_check.jsonl"
-# The candidate default of docs/design.md ("One input scaling for every task"): dimensions whose RMS over the
-# exploration steps is at most 2 read as they are, larger ones brought down to 2, the scale fixed from then on
-FIXED_SCALE: dict[str, Any] = {"history_unit_scale": True, "history_scale_bound": 2.0, "history_scale_fixed": True}
 
 
 def train(job: Job, folder: Path, threads: int) -> dict[str, th.Tensor]:

@@ -112,7 +112,11 @@ def test_tuning_variants_keep_their_settings_whatever_the_file_sets():
             continue
         arguments = run.hyperparams_arguments(job)
         policy_kwargs = ast.literal_eval(next(a for a in arguments if a.startswith("policy_kwargs:")).split(":", 1)[1])
-        assert policy_kwargs["history_unit_scale"] is job.name.endswith("unit_scale"), job.name
+        assert policy_kwargs["history_unit_scale"] is job.name.endswith(("unit_scale", "fixed_scale")), job.name
+        # The fixed scale names its bound and its mode; every other variant leaves them at the running unit scale's
+        fixed = job.name.endswith("fixed_scale")
+        assert policy_kwargs.get("history_scale_fixed", False) is fixed, job.name
+        assert policy_kwargs.get("history_scale_bound", 1.0) == (2.0 if fixed else 1.0), job.name
         if job.env == "HalfCheetah-v5" and job.seed == 100:
             # Each variant builds with what it is given (symlog and unit scale together would raise)
             env = gym.make(job.env)
