@@ -86,14 +86,43 @@ def check(env: str, seed: int, updates: int, threads: int) -> dict[str, Any]:
     }
 
 
+def summary(records: list[dict[str, Any]]) -> str:
+    """
+    :param records: the check's records
+    :return: a markdown table, one row per task: the seeds, the dimensions that the scale divides and by how much,
+        and whether the scaled training matched the raw one bit for bit
+    """
+    lines = [
+        "| task | seeds | dimensions divided (of all) | divisors | the same parameters as raw, bit for bit |",
+        "|---|---|---|---|---|",
+    ]
+    for env in dict.fromkeys(record["env"] for record in records):
+        rows = [record for record in records if record["env"] == env]
+        divisors = np.array([row["divisor"] for row in rows])
+        acting = np.flatnonzero((divisors > 1.0).any(axis=0))
+        spread = f"{divisors[:, acting].min():.2f} to {divisors[:, acting].max():.2f}" if acting.size else "1 (all)"
+        same = "yes" if all(row["same_parameters"] for row in rows) else "no"
+        if all(row["steps"] - row["fitted_on"] < 2 for row in rows):
+            same = "(not checked: one update)"
+        seeds = ", ".join(str(row["seed"]) for row in rows)
+        lines.append(f"| {env} | {seeds} | {acting.tolist() or 'none'} (of {divisors.shape[1]}) | {spread} | {same} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", required=True, help="env ids")
-    parser.add_argument("--seeds", nargs="+", type=int, required=True, help="tuning seeds only (never 1 to 5)")
+    parser.add_argument("--summary", action="store_true", help="print the results file as a markdown table and stop")
+    parser.add_argument("--envs", nargs="+", help="env ids")
+    parser.add_argument("--seeds", nargs="+", type=int, help="tuning seeds only (never 1 to 5)")
     parser.add_argument("--updates", type=int, default=200, help="gradient steps after learning_starts")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON-lines file to append to")
     args = parser.parse_args()
+    if args.summary:
+        print(summary([json.loads(line) for line in args.out.read_text().splitlines()]))
+        return
+    if not args.envs or not args.seeds:
+        parser.error("--envs and --seeds are needed to run the check")
     for env in args.envs:
         for seed in args.seeds:
             record = check(env, seed, args.updates, args.threads)

@@ -550,3 +550,22 @@ def test_report_aggregates_with_plots_and_waits_for_five_seeds(tmp_path: Path, m
     assert "rliable's IQM and P(MVRL > algorithm) wait for 5 seeds of mvrl, which has 3 seeds here." in hopper
     # The no-regret pairs have 5 seeds: their aggregate is there
     assert (docs / images["no regret"][0]).exists()
+
+
+def test_scale_check_summary_names_the_dimensions_it_divides():
+    import scale_check
+
+    def record(env: str, seed: int, divisor: list[float], same: bool, updates: int) -> dict:
+        return {"env": env, "seed": seed, "divisor": divisor, "same_parameters": same, "steps": 100 + updates, "fitted_on": 101}
+
+    records = [
+        record("Small-v0", 100, [1.0, 1.0], True, 100),
+        record("Small-v0", 101, [1.0, 1.0], True, 100),
+        record("Large-v0", 100, [1.0, 2.5, 1.0], False, 1),
+        record("Large-v0", 101, [1.0, 3.0, 1.25], False, 1),
+    ]
+    rows = scale_check.summary(records).splitlines()[2:]
+    assert rows == [
+        "| Small-v0 | 100, 101 | none (of 2) | 1 (all) | yes |",
+        "| Large-v0 | 100, 101 | [1, 2] (of 3) | 1.00 to 3.00 | (not checked: one update) |",
+    ]
