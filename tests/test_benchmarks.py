@@ -556,7 +556,14 @@ def test_scale_check_summary_names_the_dimensions_it_divides():
     import scale_check
 
     def record(env: str, seed: int, divisor: list[float], same: bool, updates: int) -> dict:
-        return {"env": env, "seed": seed, "divisor": divisor, "same_parameters": same, "steps": 100 + updates, "fitted_on": 101}
+        return {
+            "env": env,
+            "seed": seed,
+            "divisor": divisor,
+            "same_parameters": same,
+            "steps": 100 + updates,
+            "fitted_on": 101,
+        }
 
     records = [
         record("Small-v0", 100, [1.0, 1.0], True, 100),
