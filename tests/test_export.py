@@ -92,15 +92,19 @@ def pendulum(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def hopper(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """MVRL on HopperNoVel-v5 trained on VecNormalize observations, the GRU's input at unit scale."""
+    """
+    MVRL on HopperNoVel-v5 trained on VecNormalize observations, the GRU's input scaled with a bound below the
+    standardised observations' RMS (so that the scale acts), fitted on the exploration steps.
+    """
     th.set_num_threads(1)
     env = VecNormalize(_vec_env("HopperNoVel-v5", 1), norm_reward=False)
     model = MVRL(
         "MlpMultiViewPolicy",
         env,
         learning_starts=50,
+        batch_size=32,
         buffer_size=1000,
-        policy_kwargs=dict(**TINY_POLICY, history_unit_scale=True),
+        policy_kwargs=dict(**TINY_POLICY, history_unit_scale=True, history_scale_bound=0.5, history_scale_fixed=True),
         seed=0,
     )
     model.learn(150)
@@ -386,3 +390,9 @@ def test_docs_page_example(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert (tmp_path / "deploy" / "mvrl_pendulum.onnx").is_file() and (tmp_path / "deploy" / "mvrl_pendulum.pt2").is_file()
     # The last loop compared every action with predict's on normalized observations, over 400 steps of 2 envs
     assert namespace["state"] is not None and namespace["runner"].n_envs == 2
+
+
+def test_the_exported_models_scale_acts(hopper):
+    # The Hopper case exports a history input scale that divides (the rollout tests compare its actions to predict's)
+    scale = hopper["model"].policy.history_scale
+    assert scale.fixed and scale.bound == 0.5 and bool((scale.scale() > 1.0).any())

@@ -9,6 +9,7 @@ from sklearn.metrics import adjusted_rand_score
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL
 from sb3_mvrl.mvrl.policies import FutureTargetNorm, MultiViewPolicy, UnitScale, future_loss
@@ -437,6 +438,7 @@ def test_unit_scale_changes_nothing_where_every_observation_is_small(scaling):
             "MlpMultiViewPolicy",
             "PendulumNoVel-v1",
             learning_starts=100,
+            batch_size=64,
             buffer_size=1_000,
             policy_kwargs={**SMALL_POLICY, **policy_kwargs},
             seed=3,
@@ -476,7 +478,7 @@ def test_unit_scale_bound_passes_dimensions_up_to_it():
 
 def test_fixed_unit_scale_is_fitted_once_on_the_exploration_steps(counting_env_fn, tmp_path):
     settings = {**SMALL_POLICY, "history_unit_scale": True, "history_scale_bound": 2.0, "history_scale_fixed": True}
-    model = make_model(counting_env_fn, n_envs=2, policy_kwargs=settings)
+    model = make_model(counting_env_fn, n_envs=2, policy_kwargs=settings, learning_starts=32, batch_size=32)
     scale = model.policy.history_scale
     assert scale.fixed and scale.bound == 2.0 and not scale.fitted
     rng = np.random.default_rng(0)
@@ -520,6 +522,34 @@ def test_fixed_unit_scale_is_fitted_once_on_the_exploration_steps(counting_env_f
     loaded.replay_buffer = model.replay_buffer
     loaded.train(gradient_steps=2, batch_size=32)
     assert loaded_scale.count.item() == 300 and th.equal(loaded_scale.scale(), divisor)
+
+
+def test_a_fixed_unit_scale_needs_a_batch_of_exploration_steps(counting_env_fn):
+    settings = {**SMALL_POLICY, "history_unit_scale": True, "history_scale_fixed": True}
+    with pytest.raises(ValueError, match="learning_starts>=64"):
+        make_model(counting_env_fn, policy_kwargs=settings, learning_starts=10, batch_size=64)
+    # The running scale has nothing to fit
+    make_model(counting_env_fn, policy_kwargs={**settings, "history_scale_fixed": False}, learning_starts=10, batch_size=64)
+
+
+def test_stored_observations_are_normalised_as_the_samples(counting_env_fn):
+    # A buffer that has wrapped around, with two envs, behind VecNormalize: every slot, normalised by its statistics
+    model = make_model(counting_env_fn, n_envs=2)
+    env = VecNormalize(model.get_env(), norm_reward=False)
+    rng = np.random.default_rng(0)
+    buffer = model.replay_buffer
+    for _ in range(buffer.buffer_size + 7):
+        obs = rng.normal(size=(2, 3)) * [1.0, 10.0, 0.1]
+        env.obs_rms.update(obs)
+        add(model, obs, obs, rng.uniform(-1, 1, size=(2, 2)), [0.0, 0.0], [False, False])
+    assert buffer.full
+    stored = buffer.stored_observations(env).numpy()
+    assert stored.shape == (buffer.buffer_size * 2, 3) and stored.dtype == np.float32
+    expected = env.normalize_obs(buffer.observations.reshape(-1, 3)).astype(np.float32)
+    np.testing.assert_allclose(stored, expected, rtol=1e-6)
+    batch_inds = np.arange(5)
+    samples = buffer.get_samples(batch_inds, np.zeros(5, dtype=int), env)
+    np.testing.assert_allclose(samples.observations.numpy(), stored[batch_inds * 2], rtol=1e-6)
 
 
 @pytest.mark.parametrize("settings", [{"history_scale_bound": 2.0}, {"history_scale_fixed": True}])

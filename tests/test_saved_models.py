@@ -1,4 +1,4 @@
-"""Models saved by an earlier commit load with the settings they were trained with and act exactly as they did."""
+"""Models saved by an earlier commit load with the settings they were trained with and act as they did (to float round-off)."""
 
 import sys
 from pathlib import Path

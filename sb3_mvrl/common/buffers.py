@@ -221,10 +221,10 @@ class MultiViewReplayBuffer(ReplayBuffer):
         Every stored observation, normalised as the samples are.
 
         :param env: the VecNormalize wrapper whose statistics normalise them, if any
-        :return: (size * n_envs, obs_dim) on the buffer's device
+        :return: (size * n_envs, obs_dim) float32, on the buffer's device
         """
         observations = self.observations[: self.size()].reshape(self.size() * self.n_envs, -1)
-        return self.to_torch(self._normalize_obs(observations, env))
+        return self.to_torch(self._normalize_obs(observations, env).astype(np.float32, copy=False))
 
     def set_labels(self, labels: np.ndarray) -> None:
         """

@@ -232,6 +232,13 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         # The model's value wins over one saved with the model (e.g. load(..., cluster_sample_ratio=0))
         self.replay_buffer_kwargs["cluster_sample_ratio"] = self.cluster_sample_ratio
         super()._setup_model()
+        history_scale = self.policy.history_scale
+        if history_scale is not None and history_scale.fixed and self.learning_starts < self.batch_size:
+            raise ValueError(
+                f"history_scale_fixed fits the history input's scale once, on the {self.learning_starts} exploration "
+                f"steps stored when training starts: fewer than one batch ({self.batch_size}) is too few to measure "
+                f"it. Pass learning_starts>={self.batch_size} (the RL Zoo's MuJoCo settings use 10000)."
+            )
         self.history_lr_schedule = (
             self.lr_schedule if self.history_learning_rate is None else FloatSchedule(self.history_learning_rate)
         )

@@ -90,9 +90,10 @@ class MultiViewBasePolicy(BasePolicy):
         near closed)
     :param history_symlog: the history GRU reads ``symlog(x) = sign(x) * log(1 + abs(x))`` of the window's observations,
         so that large observations (joint velocities) do not saturate its gates
-    :param history_unit_scale: the history GRU reads each observed dimension divided by max(1, its running root
-        mean square over the training batches) (:class:`UnitScale`, saved with the policy): large observations are
-        brought to unit scale, small ones are read exactly as they are
+    :param history_unit_scale: the history GRU reads each observed dimension divided by max(1, its root mean square
+        / ``history_scale_bound``) (:class:`UnitScale`, saved with the policy), the statistics running over the
+        training batches or fitted once (``history_scale_fixed``): large observations are brought down to the bound,
+        small ones are read exactly as they are
     :param history_scale_bound: with ``history_unit_scale``, the root mean square at and below which a dimension is
         read as it is; a larger one is brought down to it
     :param history_scale_fixed: with ``history_unit_scale``, the statistics are fitted once, from the replay buffer

@@ -1,6 +1,7 @@
 """The multi-view networks that MVRL and MVSAC share: the encoder of the three views and the critics."""
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -141,13 +142,22 @@ class UnitScale(RunningMoments):
             raise ValueError(f"The unit scale's bound must be positive, got {bound}: pass history_scale_bound>0.")
         self.bound = float(bound)
         self.fixed = fixed
+        # Once fitted, always fitted (the count only grows): read from the device until then, not at every train()
+        self._fitted = False
 
     @property
     def fitted(self) -> bool:
         """
         :return: whether the statistics hold any sample (a fixed scale is then final)
         """
-        return bool(self.count.item() > 0)
+        if not self._fitted:
+            self._fitted = bool(self.count.item() > 0)
+        return self._fitted
+
+    def _load_from_state_dict(self, *args: Any, **kwargs: Any) -> None:
+        # Loaded statistics may hold no sample: read the count again
+        super()._load_from_state_dict(*args, **kwargs)
+        self._fitted = False
 
     def fit(self, values: th.Tensor) -> None:
         """
@@ -229,8 +239,8 @@ class MultiViewExtractor(nn.Module):
       With ``history_symlog`` the GRU reads the window's observations through ``symlog(x) = sign(x) * log(1 + abs(x))``:
       large inputs (MuJoCo joint velocities reach tens) saturate its gates at initialisation, while symlog
       leaves small ones nearly as they are, with no statistics to keep. With a ``history_scale`` the GRU reads each
-      observed dimension divided by max(1, its running root mean square) (:class:`UnitScale`): the same large inputs
-      are brought to unit scale, and small ones are read exactly as they are.
+      observed dimension divided by max(1, its root mean square / bound) (:class:`UnitScale`, running or fixed after
+      exploration): the same large inputs are brought down to the bound, and small ones are read exactly as they are.
     - present: an MLP over the current observation.
     - future (unless ``future_action``, where the critic holds the future head): a head on (history, present)
       that predicts the next observation and the reward, trained by :func:`future_loss`; with
@@ -252,8 +262,9 @@ class MultiViewExtractor(nn.Module):
     :param future_trains_present: the future head's loss reaches the present MLP (False: the history encoder only)
     :param history_gain: initial gain of the history features' LayerNorm
     :param history_symlog: the GRU reads symlog of the window's observations
-    :param history_scale: the statistics that the GRU's observations are divided by (None: read as they are); the
-        policy passes one instance to all its encoders and their targets, so that they all read the same inputs
+    :param history_scale: the statistics that the GRU's observations are divided by (:class:`UnitScale`, with its
+        bound and its running or fixed mode; None: read as they are); the policy passes one instance to all its
+        encoders and their targets, so that they all read the same inputs
     :param activation_fn: activation function
     """
 

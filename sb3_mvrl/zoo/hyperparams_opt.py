@@ -15,7 +15,7 @@ NET_ARCH_NAMES = ["small", "medium", "big"]
 # observation (future_symlog)
 FUTURE_TARGETS = ("raw", "standardised", "symlog")
 # What the history GRU reads: the observations as they are, through symlog (history_symlog), or each dimension
-# divided by max(1, its running RMS) (history_unit_scale)
+# divided by max(1, its running RMS) (history_unit_scale at its default bound and running statistics)
 HISTORY_INPUTS = ("raw", "symlog", "unit_scale")
 # Each categorical: the bool param that trials stored before it held, the choice that bool meant, and the policy
 # kwarg that each choice other than "raw" turns on
