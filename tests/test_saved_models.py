@@ -8,6 +8,7 @@ import pytest
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_mvrl import MVRL, MVSAC
+from sb3_mvrl.common import off_policy
 
 DATA = Path(__file__).resolve().parent / "data"
 sys.path.insert(0, str(DATA))
@@ -28,3 +29,34 @@ def test_a_model_saved_with_the_raw_history_input_keeps_it(algo):
     model = algo.load(path, device="cpu")
     assert model.policy.history_scale is None and not model.policy.history_unit_scale
     np.testing.assert_allclose(act(model), saved_actions(algo.__name__.lower()), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("algo", [MVRL, MVSAC])
+def test_a_changed_default_leaves_the_models_saved_before_it_as_they_were(algo, monkeypatch, tmp_path):
+    # A default changed at version 1 (history_gain, which only initialises weights that the saved ones replace, so the
+    # saved file still loads): a model saved before it gets the old value, one saved after it today's
+    monkeypatch.setattr(off_policy, "POLICY_DEFAULT_CHANGES", ((1, {"history_gain": 0.5}),))
+    monkeypatch.setattr(off_policy, "POLICY_DEFAULTS_VERSION", 1)
+    old = algo.load(DATA / f"{algo.__name__.lower()}_pendulum_novel.zip", device="cpu")
+    assert old.policy_defaults_version == 0 and old.policy.history_gain == 0.5
+    assert old.policy_kwargs["history_gain"] == 0.5
+    np.testing.assert_allclose(act(old), saved_actions(algo.__name__.lower()), rtol=0, atol=1e-6)
+
+    new = algo("MlpMultiViewPolicy", "PendulumNoVel-v1", policy_kwargs=dict(net_arch=[16]), device="cpu")
+    assert new.policy_defaults_version == 1 and new.policy.history_gain == 1.0
+    new.save(tmp_path / "new")
+    loaded = algo.load(tmp_path / "new", device="cpu")
+    assert loaded.policy_defaults_version == 1 and loaded.policy.history_gain == 1.0
+    # Saved again, the old model names the value it was rebuilt with
+    old.save(tmp_path / "old")
+    again = algo.load(tmp_path / "old", device="cpu")
+    assert again.policy.history_gain == 0.5 and again.policy_kwargs["history_gain"] == 0.5
+
+
+def test_changes_apply_oldest_first(monkeypatch):
+    # history_gain changed twice (1.0 -> 0.5 at version 2, 0.5 -> 0.25 at version 3): each version gets its own value
+    changes = ((3, {"history_gain": 0.5}), (2, {"history_gain": 1.0, "future_dim": 32}))
+    monkeypatch.setattr(off_policy, "POLICY_DEFAULT_CHANGES", changes)
+    assert off_policy.policy_defaults_before(0) == {"history_gain": 1.0, "future_dim": 32}
+    assert off_policy.policy_defaults_before(2) == {"history_gain": 0.5}
+    assert off_policy.policy_defaults_before(3) == {}

@@ -196,7 +196,7 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         self.ent_coef_optimizer: th.optim.Adam | None = None
 
         if _init_setup_model:
-            self._setup_model()
+            self._setup_new_model()
 
     def _check_params(self) -> None:
         super()._check_params()
