@@ -723,7 +723,13 @@ def tuning_table(results: Path) -> str:
     :return: Markdown
     """
     lines = []
+    tables: dict[tuple[str, int, str], dict[str, list[Run]]] = {}
     for (env, steps), named in sorted(by_task(load_runs(results / "tuning")).items()):
+        for name, runs in named.items():
+            # MVSAC's variants in a table of their own; TD3's stay beside MVRL's, as their reference
+            algo = "MVSAC" if runs[0].record["algo"] == "mvsac" else ""
+            tables.setdefault((env, steps, algo), {})[name] = runs
+    for (env, steps, algo), named in tables.items():
         # Variants ran on different numbers of seeds: they are ranked on the seeds they all have
         common = sorted(set.intersection(*({run.record["seed"] for run in runs} for runs in named.values())))
         # With no seed that every variant has, each is ranked on its own seeds
@@ -737,7 +743,7 @@ def tuning_table(results: Path) -> str:
             else "each variant's own seeds (no seed is common to all)"
         )
         lines += [
-            f"{env}, {steps:,} steps, ranked by the final return over {ranking}:",
+            f"{env}{', ' + algo if algo else ''}, {steps:,} steps, ranked by the final return over {ranking}:",
             "",
             "| variant | settings passed | commit | final return per seed | final, mean over those seeds | final, mean "
             "| mean of the last 5 evaluations |",

@@ -357,6 +357,8 @@ def test_tuning_table_replaces_only_between_markers(tmp_path: Path):
     fake_run(results, "tuning/v0", "PendulumNoVel-v1", 11, [-800.0, -200.0], name="v0")
     fake_run(results, "tuning/new", "PendulumNoVel-v1", 10, [-500.0, -150.0], name="new")
     fake_run(results, "tuning/third", "PendulumNoVel-v1", 10, [-500.0, -280.0], name="third")
+    # An MVSAC variant (algo mvsac) on another seed: a table of its own, which leaves MVRL's common seed as it is
+    fake_run(results, "tuning/mvsac", "PendulumNoVel-v1", 12, [-600.0, -170.0], name="sac_variant")
     design = tmp_path / "design.md"
     design.write_text("before\n<!-- tuning:begin -->\nold\n<!-- tuning:end -->\nafter\n")
     report.replace_between(design, "tuning", report.tuning_table(results))
@@ -367,6 +369,9 @@ def test_tuning_table_replaces_only_between_markers(tmp_path: Path):
     assert "ranked by the final return over the seeds every variant has (10):" in text
     assert text.index("| new |") < text.index("| third |") < text.index("| v0 |")
     assert "| v0 | `{}` | abc1234 | 10: -300, 11: -200 | -300 | -250 | -550 |" in text
+    heading = "PendulumNoVel-v1, MVSAC, 20,000 steps, ranked by the final return over the seeds every variant has (12):"
+    mvsac = text.split(heading)
+    assert len(mvsac) == 2 and "| sac_variant |" in mvsac[1] and "| sac_variant |" not in mvsac[0]
     # Variants that share no seed are each ranked on their own
     fake_run(results, "tuning/v0", "HopperNoVel-v5", 100, [0.0, 300.0], name="v0")
     fake_run(results, "tuning/new", "HopperNoVel-v5", 101, [0.0, 500.0], name="new")
