@@ -305,20 +305,16 @@ def tuning_jobs() -> list[Job]:
     walker = {"walker_td3_mvrl_rates": {"learning_rate": 3e-4, "tau": 0.02}, "walker_td3": {}}
     jobs += [Job("td3", "Walker2d-v5", 100, MUJOCO_STEPS, name, overrides, "tuning") for name, overrides in walker.items()]
     # The GRU's input scaling as a class default (docs/design.md, "One input scaling for every task"): the defaults
-    # with the raw observations and with history_unit_scale, on the two other partially observed tasks (seeds 100 to
-    # 102) and on the two fully observed originals that had no tuning run (seeds 100 and 101), beside TD3
-    scaling = {"raw": settings(DEFAULTS), "unit_scale": settings(DEFAULTS, policy_kwargs={"history_unit_scale": True})}
+    # with the raw observations, beside the candidates, on Walker2dFlicker-v5 (seeds 100 to 102) and on the two fully
+    # observed originals that had no tuning run (seeds 100 and 101), with TD3. The running unit scale failed the rule
+    # on HalfCheetahNoVel-v5, so its runs on these tasks (and HopperNoVel-v5's, where the next candidate is the raw
+    # default bit for bit) are not needed
     for env, prefix, seeds in (
-        ("HopperNoVel-v5", "novelhopper", (100, 101, 102)),
         ("Walker2dFlicker-v5", "flickerwalker", (100, 101, 102)),
         ("Hopper-v5", "hopper", (100, 101)),
         ("Walker2d-v5", "walker", (100, 101)),
     ):
-        jobs += [
-            Job("mvrl", env, seed, MUJOCO_STEPS, f"{prefix}_{name}", overrides, "tuning")
-            for seed in seeds
-            for name, overrides in scaling.items()
-        ]
+        jobs += [Job("mvrl", env, seed, MUJOCO_STEPS, f"{prefix}_raw", settings(DEFAULTS), "tuning") for seed in seeds]
         if env in ("Hopper-v5", "Walker2d-v5"):
             # walker_td3 has seed 100 above: the same job, listed once
             jobs += [
