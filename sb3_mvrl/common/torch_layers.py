@@ -161,12 +161,11 @@ class UnitScale(RunningMoments):
 
     def fit(self, values: th.Tensor) -> None:
         """
-        Fit a fixed scale, once: later calls leave it as it is.
+        Fit a fixed scale; the algorithm calls it once, when training starts and the scale is not :attr:`fitted`.
 
         :param values: (n, dim) every observation stored when training starts
         """
-        if not self.fitted:
-            self.update(values)
+        self.update(values)
 
     def observe(self, values: th.Tensor) -> None:
         """
