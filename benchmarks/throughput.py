@@ -5,7 +5,7 @@ side by side in one process.
 Both use the same MLP sizes and batch size on the same env. After a warm-up past ``learning_starts``, the
 two models train in alternating chunks of ``--chunk`` steps, so that load from other processes on the
 machine hits both alike; the figure is the median over chunks of seconds per 1,000 training steps (one env
-step and one gradient step each; with ``--n-envs N``, a step of N envs and one gradient step).
+step and one gradient step each; with ``--n-envs N``, 1,000 transitions, which take 1000 / N gradient steps).
 
     python benchmarks/throughput.py --env HalfCheetah-v5 --threads 1
     python benchmarks/throughput.py --env HalfCheetah-v5 --threads 1 --n-envs 4
