@@ -1,21 +1,26 @@
 """
-Where a training step's time goes, part by part, for SB3 TD3 and MVRL, measured side by side in one process.
+Where a training step's time goes, part by part, for SB3 TD3 and MVRL (with ``--sac``, SB3 SAC and MVSAC), measured
+side by side in one process.
 
 Both models get the same MLP sizes and batch size on the same env and are warmed up past ``learning_starts``.
 Each part is then timed on its own, in alternating blocks of ``--calls`` calls for the two models, and the
 figure is the median over ``--repeats`` blocks, in milliseconds per call:
 
 - ``sample``: one batch from the replay buffer, as tensors;
-- ``target``: the target Q-values (target encoder, target actor with smoothing noise, clipped double-Q);
-- ``encoder``: MVRL's critic encoder, forward and backward on one batch (part of ``critic``);
-- ``critic``: one critic step, the target included (MVRL: its encoder and the future head's loss too);
-- ``actor``: one actor step (run every ``policy_delay`` gradient steps);
-- ``polyak``: one update of the targets (every ``policy_delay`` gradient steps);
+- ``target``: the target Q-values (TD3: target encoder, target actor with smoothing noise, clipped double-Q; SAC: the
+  target encoder, the next action sampled by the actor, the clipped minimum less the entropy term);
+- ``encoder``: the multi-view critic encoder, forward and backward on one batch (part of ``critic``);
+- ``critic``: one critic step, the target included (MVRL and MVSAC: their encoder and the future head's loss too);
+- ``actor``: one actor step (TD3: every ``policy_delay`` gradient steps; SAC: every step, with the step of a learned
+  entropy coefficient);
+- ``polyak``: one update of the targets (TD3: every ``policy_delay`` gradient steps; SAC: every
+  ``target_update_interval``);
 - ``rollout``: one env step of ``learn`` without gradient steps (acting, the env, storing the transition).
 
-``gradient_step`` is ``sample + critic + (actor + polyak) / policy_delay``, what one gradient step costs.
+``gradient_step`` is ``sample + critic + actor / actor_every + polyak / polyak_every``, what one gradient step costs.
 
     python benchmarks/step_parts.py --env HalfCheetah-v5 --threads 1
+    python benchmarks/step_parts.py --env HalfCheetah-v5 --threads 1 --sac
 """
 
 import argparse
@@ -28,11 +33,11 @@ from typing import Any
 import numpy as np
 import torch as th
 from results_io import append_result, commit, machine
-from stable_baselines3 import TD3
+from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from sb3_mvrl import MVRL
+from sb3_mvrl import MVRL, MVSAC
 
 
 def td3_parts(model: TD3, batch_size: int) -> dict[str, Callable[[], Any]]:
@@ -84,17 +89,86 @@ def td3_parts(model: TD3, batch_size: int) -> dict[str, Callable[[], Any]]:
     }
 
 
-def mvrl_parts(model: MVRL, batch_size: int) -> dict[str, Callable[[], Any]]:
+def sac_parts(model: SAC, batch_size: int) -> dict[str, Callable[[], Any]]:
     """
-    The parts of ``MVRL.train``, through its own methods.
+    The parts of SB3's ``SAC.train``, as it computes them.
 
-    :param model: an MVRL model with a filled replay buffer
+    :param model: a SAC model with a filled replay buffer
+    :param batch_size: the batch size
+    :return: one callable per part
+    """
+    assert model.replay_buffer is not None
+    data = model.replay_buffer.sample(batch_size)
+
+    def ent_coef() -> th.Tensor:
+        return model.ent_coef_tensor if model.log_ent_coef is None else th.exp(model.log_ent_coef.detach())
+
+    def target() -> th.Tensor:
+        with th.no_grad():
+            next_actions, next_log_prob = model.actor.action_log_prob(data.next_observations)
+            next_q_values = th.cat(model.critic_target(data.next_observations, next_actions), dim=1)
+            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+            next_q_values = next_q_values - ent_coef() * next_log_prob.reshape(-1, 1)
+            return data.rewards + (1 - data.dones) * model.gamma * next_q_values
+
+    def critic() -> None:
+        target_q_values = target()
+        critic_loss = 0.5 * sum(F.mse_loss(q, target_q_values) for q in model.critic(data.observations, data.actions))
+        assert isinstance(critic_loss, th.Tensor)
+        critic_loss.item()
+        model.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        model.critic.optimizer.step()
+
+    def actor() -> None:
+        actions_pi, log_prob = model.actor.action_log_prob(data.observations)
+        log_prob = log_prob.reshape(-1, 1)
+        coef = ent_coef()
+        if model.ent_coef_optimizer is not None and model.log_ent_coef is not None:
+            ent_coef_loss = -(model.log_ent_coef * (log_prob + model.target_entropy).detach()).mean()
+            ent_coef_loss.item()
+            model.ent_coef_optimizer.zero_grad()
+            ent_coef_loss.backward()
+            model.ent_coef_optimizer.step()
+        min_qf_pi, _ = th.min(th.cat(model.critic(data.observations, actions_pi), dim=1), dim=1, keepdim=True)
+        actor_loss = (coef * log_prob - min_qf_pi).mean()
+        actor_loss.item()
+        model.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        model.actor.optimizer.step()
+
+    def polyak() -> None:
+        polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
+        polyak_update(model.batch_norm_stats, model.batch_norm_stats_target, 1.0)
+
+    return {
+        "sample": lambda: model.replay_buffer.sample(batch_size),  # type: ignore[union-attr]
+        "target": target,
+        "critic": critic,
+        "actor": actor,
+        "polyak": polyak,
+    }
+
+
+def multi_view_parts(model: MVRL | MVSAC, batch_size: int) -> dict[str, Callable[[], Any]]:
+    """
+    The parts of ``MVRL.train`` or ``MVSAC.train``, through their own methods.
+
+    :param model: an MVRL or MVSAC model with a filled replay buffer
     :param batch_size: the batch size
     :return: one callable per part
     """
     data = model.replay_buffer.sample(batch_size)
-    losses: dict[str, list[th.Tensor]] = {"actor_loss": [], "critic_loss": [], "future_loss": []}
-    features, future_targets = model._critic_step(data, model._target_q_values(data), losses)
+    losses: dict[str, list[th.Tensor]] = {name: [] for name in model._loss_names}
+    # MVSAC's target and actor loss take the entropy coefficient of the step, as its _train_step passes it
+    step_kwargs: dict[str, Any] = {}
+    if isinstance(model, MVSAC):
+        step_kwargs["ent_coef"] = model.ent_coef_tensor if model.log_ent_coef is None else th.exp(model.log_ent_coef.detach())
+
+    def target() -> th.Tensor:
+        return model._target_q_values(data, *step_kwargs.values())
+
+    features, future_targets = model._critic_step(data, target(), losses)
     current = (data.observations, data.history_observations, data.history_actions, data.history_mask)
 
     def encoder() -> None:
@@ -110,15 +184,25 @@ def mvrl_parts(model: MVRL, batch_size: int) -> dict[str, Callable[[], Any]]:
 
     return {
         "sample": lambda: model.replay_buffer.sample(batch_size),
-        "target": lambda: model._target_q_values(data),
+        "target": target,
         "encoder": encoder,
-        "critic": clear(lambda: model._critic_step(data, model._target_q_values(data), losses)),
-        "actor": clear(lambda: model._actor_step(data, features, future_targets, losses)),
+        "critic": clear(lambda: model._critic_step(data, target(), losses)),
+        "actor": clear(lambda: model._actor_step(data, features, future_targets, losses, **step_kwargs)),
         "polyak": polyak,
     }
 
 
-def rollout_part(model: TD3 | MVRL, steps: int) -> Callable[[], Any]:
+def update_intervals(model: TD3 | SAC | MVRL | MVSAC) -> tuple[int, int]:
+    """
+    :param model: the model
+    :return: every how many gradient steps the actor and the target update run
+    """
+    if isinstance(model, TD3 | MVRL):
+        return model.policy_delay, model.policy_delay
+    return 1, model.target_update_interval
+
+
+def rollout_part(model: TD3 | SAC | MVRL | MVSAC, steps: int) -> Callable[[], Any]:
     """
     :param model: the model
     :param steps: env steps per call
@@ -142,6 +226,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="blocks per part and model")
     parser.add_argument("--net-arch", type=int, nargs="+", default=[400, 300])
     parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--sac", action="store_true", help="SB3 SAC against MVSAC, instead of SB3 TD3 against MVRL")
     parser.add_argument("--out", type=Path, default=None, help="append the result as a JSON line")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -149,30 +234,37 @@ def main() -> None:
     common: dict[str, Any] = dict(
         buffer_size=100_000, learning_starts=1_000, batch_size=args.batch_size, seed=0, device="cpu", verbose=0
     )
-    td3 = TD3("MlpPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch), **common)
-    mvrl = MVRL("MlpMultiViewPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch), **common)
+    base_name, name = ("sac", "mvsac") if args.sac else ("td3", "mvrl")
+    base_class, multi_view_class = (SAC, MVSAC) if args.sac else (TD3, MVRL)
+    models: dict[str, Any] = {
+        base_name: base_class("MlpPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch), **common),
+        name: multi_view_class("MlpMultiViewPolicy", args.env, policy_kwargs=dict(net_arch=args.net_arch), **common),
+    }
+    base_parts = sac_parts if args.sac else td3_parts
     parts: dict[str, dict[str, Callable[[], Any]]] = {}
-    for name, model, make_parts in (("td3", td3, td3_parts), ("mvrl", mvrl, mvrl_parts)):
+    for model_name, model in models.items():
         model.learn(common["learning_starts"] + 200)
         model.policy.set_training_mode(True)
-        parts[name] = {**make_parts(model, args.batch_size), "rollout": rollout_part(model, 1)}  # type: ignore[operator]
-    milliseconds: dict[str, dict[str, list[float]]] = {name: {part: [] for part in fns} for name, fns in parts.items()}
+        make_parts = multi_view_parts if model_name == name else base_parts
+        parts[model_name] = {**make_parts(model, args.batch_size), "rollout": rollout_part(model, 1)}
+    milliseconds: dict[str, dict[str, list[float]]] = {key: {part: [] for part in fns} for key, fns in parts.items()}
     for _ in range(args.repeats):
-        for part in parts["mvrl"]:
-            for name, fns in parts.items():
+        for part in parts[name]:
+            for model_name, fns in parts.items():
                 if part not in fns:
                     continue
                 fns[part]()
                 start = time.perf_counter()
                 for _ in range(args.calls):
                     fns[part]()
-                milliseconds[name][part].append((time.perf_counter() - start) * 1000 / args.calls)
+                milliseconds[model_name][part].append((time.perf_counter() - start) * 1000 / args.calls)
     medians = {
-        name: {part: float(np.median(values)) for part, values in by_part.items()} for name, by_part in milliseconds.items()
+        key: {part: float(np.median(values)) for part, values in by_part.items()} for key, by_part in milliseconds.items()
     }
-    for name, model in (("td3", td3), ("mvrl", mvrl)):
-        part = medians[name]
-        part["gradient_step"] = part["sample"] + part["critic"] + (part["actor"] + part["polyak"]) / model.policy_delay
+    for model_name, model in models.items():
+        part = medians[model_name]
+        actor_every, polyak_every = update_intervals(model)
+        part["gradient_step"] = part["sample"] + part["critic"] + part["actor"] / actor_every + part["polyak"] / polyak_every
         part["train_step"] = part["gradient_step"] + part["rollout"]
     result = {
         "env": args.env,
@@ -181,9 +273,11 @@ def main() -> None:
         "batch_size": args.batch_size,
         "machine": machine(),
         "code": commit(),
-        "ms_per_call": {name: {part: round(value, 3) for part, value in by_part.items()} for name, by_part in medians.items()},
-        "ratio_mvrl_over_td3": {
-            part: round(medians["mvrl"][part] / medians["td3"][part], 3) for part in medians["td3"] if part in medians["mvrl"]
+        "ms_per_call": {key: {part: round(value, 3) for part, value in by_part.items()} for key, by_part in medians.items()},
+        f"ratio_{name}_over_{base_name}": {
+            part: round(medians[name][part] / medians[base_name][part], 3)
+            for part in medians[base_name]
+            if part in medians[name]
         },
     }
     print(json.dumps(result, indent=2))
