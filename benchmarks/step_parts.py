@@ -40,6 +40,33 @@ from torch.nn import functional as F
 from sb3_mvrl import MVRL, MVSAC
 
 
+def optimizer_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+    """
+    One step of SB3's pattern: the loss read on the host (SB3 logs it with ``.item()``), then the optimizer's step.
+
+    :param optimizer: the optimizer
+    :param loss: the loss to minimise
+    """
+    loss.item()
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+
+
+def critic_step(model: TD3 | SAC, data: Any, target_q_values: th.Tensor, scale: float) -> None:
+    """
+    SB3's critic step, shared by TD3 (``scale=1``) and SAC (``scale=0.5``).
+
+    :param model: the model
+    :param data: its batch
+    :param target_q_values: the targets
+    :param scale: the factor on the sum of the Q-networks' mean squared errors
+    """
+    critic_loss = scale * sum(F.mse_loss(q, target_q_values) for q in model.critic(data.observations, data.actions))
+    assert isinstance(critic_loss, th.Tensor)
+    optimizer_step(model.critic.optimizer, critic_loss)
+
+
 def td3_parts(model: TD3, batch_size: int) -> dict[str, Callable[[], Any]]:
     """
     The parts of SB3's ``TD3.train``, as it computes them.
@@ -61,20 +88,12 @@ def td3_parts(model: TD3, batch_size: int) -> dict[str, Callable[[], Any]]:
             return data.rewards + (1 - data.dones) * model.gamma * next_q_values
 
     def critic() -> None:
-        target_q_values = target()
-        critic_loss = sum(F.mse_loss(q, target_q_values) for q in model.critic(data.observations, data.actions))
-        assert isinstance(critic_loss, th.Tensor)
-        critic_loss.item()
-        model.critic.optimizer.zero_grad()
-        critic_loss.backward()
-        model.critic.optimizer.step()
+        critic_step(model, data, target(), scale=1.0)
 
     def actor() -> None:
-        actor_loss = -model.critic.q1_forward(data.observations, model.actor(data.observations)).mean()
-        actor_loss.item()
-        model.actor.optimizer.zero_grad()
-        actor_loss.backward()
-        model.actor.optimizer.step()
+        optimizer_step(
+            model.actor.optimizer, -model.critic.q1_forward(data.observations, model.actor(data.observations)).mean()
+        )
 
     def polyak() -> None:
         polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
@@ -112,13 +131,7 @@ def sac_parts(model: SAC, batch_size: int) -> dict[str, Callable[[], Any]]:
             return data.rewards + (1 - data.dones) * model.gamma * next_q_values
 
     def critic() -> None:
-        target_q_values = target()
-        critic_loss = 0.5 * sum(F.mse_loss(q, target_q_values) for q in model.critic(data.observations, data.actions))
-        assert isinstance(critic_loss, th.Tensor)
-        critic_loss.item()
-        model.critic.optimizer.zero_grad()
-        critic_loss.backward()
-        model.critic.optimizer.step()
+        critic_step(model, data, target(), scale=0.5)
 
     def actor() -> None:
         actions_pi, log_prob = model.actor.action_log_prob(data.observations)
@@ -126,16 +139,9 @@ def sac_parts(model: SAC, batch_size: int) -> dict[str, Callable[[], Any]]:
         coef = ent_coef()
         if model.ent_coef_optimizer is not None and model.log_ent_coef is not None:
             ent_coef_loss = -(model.log_ent_coef * (log_prob + model.target_entropy).detach()).mean()
-            ent_coef_loss.item()
-            model.ent_coef_optimizer.zero_grad()
-            ent_coef_loss.backward()
-            model.ent_coef_optimizer.step()
+            optimizer_step(model.ent_coef_optimizer, ent_coef_loss)
         min_qf_pi, _ = th.min(th.cat(model.critic(data.observations, actions_pi), dim=1), dim=1, keepdim=True)
-        actor_loss = (coef * log_prob - min_qf_pi).mean()
-        actor_loss.item()
-        model.actor.optimizer.zero_grad()
-        actor_loss.backward()
-        model.actor.optimizer.step()
+        optimizer_step(model.actor.optimizer, (coef * log_prob - min_qf_pi).mean())
 
     def polyak() -> None:
         polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
