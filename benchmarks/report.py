@@ -81,6 +81,47 @@ def by_task(runs: list[Run]) -> dict[tuple[str, int], dict[str, list[Run]]]:
     return groups
 
 
+def hold_back(
+    groups: dict[tuple[str, int], dict[str, list[Run]]], reference: str = "mvrl"
+) -> tuple[dict[tuple[str, int], dict[str, list[Run]]], list[Run]]:
+    """
+    Each task's runs on the seeds that ``reference`` has there, so that no mean is over more seeds than the one it is
+    compared with: the seeds of a suite are run in turn, the baselines' first, and a table fills up seed by seed.
+
+    :param groups: runs by task, then by name (:func:`by_task`)
+    :param reference: the algorithm that every table compares with
+    :return: the groups with only those seeds (tasks without a ``reference`` run as they are), and the runs held back
+    """
+    kept: dict[tuple[str, int], dict[str, list[Run]]] = {}
+    held: list[Run] = []
+    for task, named in groups.items():
+        if reference not in named:
+            kept[task] = named
+            continue
+        seeds = {run.record["seed"] for run in named[reference]}
+        kept[task] = {name: [run for run in runs if run.record["seed"] in seeds] for name, runs in named.items()}
+        held += [run for runs in named.values() for run in runs if run.record["seed"] not in seeds]
+        kept[task] = {name: runs for name, runs in kept[task].items() if runs}
+    return kept, held
+
+
+def held_back_line(held: list[Run], reference: str = "mvrl") -> list[str]:
+    """The runs that :func:`hold_back` left out, as one Markdown line (none when there are none)."""
+    if not held:
+        return []
+    by_task_name: dict[tuple[str, str], list[int]] = defaultdict(list)
+    for run in held:
+        by_task_name[(run.record["env"], run.name)].append(run.record["seed"])
+    runs = "; ".join(
+        f"{name} on {env}, {'seed' if len(seeds) == 1 else 'seeds'} {', '.join(map(str, sorted(seeds)))}"
+        for (env, name), seeds in sorted(by_task_name.items())
+    )
+    return [
+        f"Each table is on the seeds that {reference} has on its task. Finished but held back until {reference} has "
+        f"their seeds: {runs}."
+    ]
+
+
 def sort_names(names: list[str]) -> list[str]:
     """The algorithms in ``ORDER``, the others (variants) alphabetically, and the oracle, the ceiling, last."""
     return sorted(names, key=lambda name: (name == "oracle", ORDER.index(name) if name in ORDER else len(ORDER), name))
@@ -669,8 +710,9 @@ def benchmarks_page(results: Path, docs: Path) -> str:
     ]
     if not main_runs:
         return "\n".join([*lines, "No suite has been run yet.", ""])
-    lines += [*provenance(main_runs + ablation_runs), ""]
-    groups = by_task(main_runs)
+    groups, held = hold_back(by_task(main_runs))
+    shown = [run for named in groups.values() for runs in named.values() for run in runs]
+    lines += [*provenance(shown + ablation_runs), "", *held_back_line(held), *([""] if held else [])]
     for (env, steps), named in sorted(groups.items()):
         if env == base_env_id(env):
             continue
@@ -702,6 +744,8 @@ def benchmarks_page(results: Path, docs: Path) -> str:
                 f"The steps to {100 * SHARE:.0f}% of the oracle's final return, as for the partially observed tasks:"
             ]
             lines += aggregate_section(tasks, *aggregate_images(docs, "no_regret", steps), what, steps_intro)
+    if any("mvsac" in named for named in groups.values()):
+        lines += mvsac_goals(groups)
     if ablation_runs:
         intro = "MVRL with each view off in turn and with clustering on, beside the default and the oracle."
         lines += ["### Ablations", "", intro, ""]
@@ -713,6 +757,106 @@ def benchmarks_page(results: Path, docs: Path) -> str:
             heading, title = f"#### {env}, {steps:,} steps", f"{env}: ablations"
             lines += task_section(heading, title, {**references, **named}, oracle, image)
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Goal:
+    """
+    One of MVSAC's benchmark goals, on the mean final returns of one task's table.
+
+    :param env: the task
+    :param steps: its budget
+    :param text: the goal in words
+    :param minimum: the least that the measure may be: the final mean itself, or its ratio to ``better_of``'s
+    :param better_of: the algorithms whose best final mean the final mean is divided by (none: the final mean)
+    :param above: the algorithms whose final mean it has to be above as well
+    """
+
+    env: str
+    steps: int
+    text: str
+    minimum: float
+    better_of: tuple[str, ...] = ()
+    above: tuple[str, ...] = ()
+
+    @property
+    def compared(self) -> tuple[str, ...]:
+        """The algorithms it is judged against."""
+        return (*self.better_of, *self.above)
+
+    @property
+    def measure(self) -> str:
+        """The measure in words."""
+        if len(self.better_of) > 1:
+            return f"final / the better of {and_list(list(self.better_of))}"
+        return f"final / {self.better_of[0]}'s" if self.better_of else "final"
+
+    def value(self, means: dict[str, float], name: str) -> float:
+        """The measure of ``name``, from the final means of the task's algorithms."""
+        return means[name] / max(means[other] for other in self.better_of) if self.better_of else means[name]
+
+    def text_of(self, means: dict[str, float], name: str) -> str:
+        """The measure of ``name`` as the table gives it: a ratio to two decimals, a return to one."""
+        return f"{self.value(means, name):.{2 if self.better_of else 1}f}"
+
+    def met(self, means: dict[str, float], name: str) -> bool:
+        """Whether ``name`` meets the goal."""
+        return self.value(means, name) >= self.minimum and all(means[name] > means[other] for other in self.above)
+
+
+# MVSAC's goals, from its issue: the quick suite's task, the three partially observed tasks and the no-regret check
+MVSAC_GOALS = (
+    Goal("PendulumNoVel-v1", 30_000, "mean final of at least -150", -150.0),
+    *(
+        Goal(
+            env,
+            100_000,
+            "at least 1.2 x the better of td3 and sac, and above td3_history",
+            1.2,
+            ("td3", "sac"),
+            ("td3_history",),
+        )
+        for env in PARTIAL_TASKS
+    ),
+    Goal("HalfCheetah-v5", 100_000, "within 10% of sac", 0.9, ("sac",)),
+)
+
+
+def mvsac_goals(groups: dict[tuple[str, int], dict[str, list[Run]]]) -> list[str]:
+    """
+    MVSAC's goals, each marked met or not once MVSAC has every seed that its task's table has for MVRL and for the
+    algorithms the goal compares with; MVRL's figure on the same measure beside it.
+
+    :param groups: runs by task, then by name, as the tables show them (:func:`hold_back`)
+    :return: Markdown lines
+    """
+    lines = [
+        "### MVSAC's goals",
+        "",
+        "Each goal on the mean final returns of its task's table above, judged when mvsac has every seed that the table",
+        "has for mvrl and for the algorithms the goal compares with; mvrl's figure on the same measure beside it.",
+        "",
+        "| task | goal | measure | mvsac | met | mvrl |",
+        "|---|---|---|---|---|---|",
+    ]
+    for goal in MVSAC_GOALS:
+        named = groups.get((goal.env, goal.steps), {})
+        missing = [name for name in ("mvsac", *goal.compared) if name not in named]
+        if missing:
+            lines.append(f"| {goal.env} | {goal.text} | {goal.measure} | | waiting for {and_list(missing)} | |")
+            continue
+        means = {name: summary(runs)["final"] for name, runs in named.items()}
+        seeds = {name: {run.record["seed"] for run in runs} for name, runs in named.items()}
+        needed = set().union(*(seeds[name] for name in (*goal.compared, "mvrl") if name in seeds))
+        short = sorted(needed - seeds["mvsac"])
+        if short:
+            verdict = f"waiting for mvsac's {'seed' if len(short) == 1 else 'seeds'} {', '.join(map(str, short))}"
+        else:
+            verdict = "yes" if goal.met(means, "mvsac") else "no"
+        mvsac = f"{goal.text_of(means, 'mvsac')} ({seeds_text(len(seeds['mvsac']))})"
+        mvrl = f"{goal.text_of(means, 'mvrl')} ({'met' if goal.met(means, 'mvrl') else 'not met'})" if "mvrl" in means else ""
+        lines.append(f"| {goal.env} | {goal.text} | {goal.measure} | {mvsac} | {verdict} | {mvrl} |")
+    return [*lines, ""]
 
 
 def tuning_table(results: Path) -> str:

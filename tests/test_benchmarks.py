@@ -581,3 +581,83 @@ def test_scale_check_summary_names_the_dimensions_it_divides():
         "| Small-v0 | 100, 101 | none (of 2) | 1 (all) | yes |",
         "| Large-v0 | 100, 101 | [1, 2] (of 3) | 1.00 to 3.00 | (not checked: one update) |",
     ]
+
+
+def test_tables_hold_back_the_seeds_that_mvrl_has_not_run(tmp_path: Path):
+    import report
+
+    results = tmp_path / "results"
+    for seed in range(1, 4):
+        fake_run(results, "mvrl", "HopperNoVel-v5", seed, [0.0, 100.0])
+        fake_run(results, "oracle", "Hopper-v5", seed, [0.0, 1000.0])
+        fake_run(results, "mvrl", "Hopper-v5", seed, [0.0, 900.0])
+    for seed in range(1, 6):
+        fake_run(results, "td3", "HopperNoVel-v5", seed, [0.0, 10.0 * seed])
+    # Seeds 4 and 5 of the oracle, and a task without MVRL, whose runs stay as they are
+    for seed in (4, 5):
+        fake_run(results, "oracle", "Hopper-v5", seed, [0.0, 2000.0])
+    fake_run(results, "td3", "PendulumNoVel-v1", 4, [-300.0])
+    groups, held = report.hold_back(report.by_task(report.load_runs(results)))
+    assert [run.record["seed"] for run in groups[("HopperNoVel-v5", 20_000)]["td3"]] == [1, 2, 3]
+    assert [run.record["seed"] for run in groups[("Hopper-v5", 20_000)]["oracle"]] == [1, 2, 3]
+    assert [run.record["seed"] for run in groups[("PendulumNoVel-v1", 20_000)]["td3"]] == [4]
+    assert sorted((run.name, run.record["env"], run.record["seed"]) for run in held) == [
+        ("oracle", "Hopper-v5", 4),
+        ("oracle", "Hopper-v5", 5),
+        ("td3", "HopperNoVel-v5", 4),
+        ("td3", "HopperNoVel-v5", 5),
+    ]
+    page = report.benchmarks_page(results, tmp_path)
+    # TD3's mean is over seeds 1 to 3 (10, 20, 30), and the oracle's too (1000): the share is MVRL's 100 / 1000
+    assert "| td3 | 1, 2, 3 | 20.0 ± 10.0 |" in page and "| mvrl | 1, 2, 3 | 100.0 ± 0.0 | 50.0 ± 0.0 | 2.0 | 0.10 |" in page
+    assert (
+        "Finished but held back until mvrl has their seeds: oracle on Hopper-v5, seeds 4, 5; td3 on HopperNoVel-v5, "
+        "seeds 4, 5." in page
+    )
+    # Nothing held back, nothing said
+    assert report.held_back_line([]) == []
+
+
+def test_mvsac_goals_are_judged_on_the_seeds_they_compare(tmp_path: Path):
+    import report
+
+    results = tmp_path / "results"
+    for seed in range(1, 6):
+        fake_run(results, "mvrl", "PendulumNoVel-v1", seed, [-1000.0, -140.0], steps=30_000)
+    for seed, final in enumerate((-120.0, -140.0, -160.0), 1):
+        fake_run(results, "mvsac", "PendulumNoVel-v1", seed, [-1000.0, final], steps=30_000)
+    for seed in range(1, 4):
+        fake_run(results, "mvrl", "HopperNoVel-v5", seed, [0.0, 1300.0], steps=100_000)
+        fake_run(results, "td3", "HopperNoVel-v5", seed, [0.0, 1000.0], steps=100_000)
+        fake_run(results, "sac", "HopperNoVel-v5", seed, [0.0, 800.0], steps=100_000)
+        fake_run(results, "td3_history", "HopperNoVel-v5", seed, [0.0, 1250.0], steps=100_000)
+        fake_run(results, "mvsac", "HopperNoVel-v5", seed, [0.0, 1200.0], steps=100_000)
+        fake_run(results, "mvrl", "HalfCheetah-v5", seed, [0.0, 2000.0], steps=100_000)
+        fake_run(results, "sac", "HalfCheetah-v5", seed, [0.0, 4000.0], steps=100_000)
+        fake_run(results, "mvsac", "HalfCheetah-v5", seed, [0.0, 3700.0], steps=100_000)
+    groups, _ = report.hold_back(report.by_task(report.load_runs(results)))
+    rows = {line.split(" | ")[0][2:]: line for line in report.mvsac_goals(groups) if line.startswith("| ") and " | " in line}
+    # Three seeds of the five that MVRL has: no verdict yet, the mean of those three given (-140)
+    assert rows["PendulumNoVel-v1"] == (
+        "| PendulumNoVel-v1 | mean final of at least -150 | final | -140.0 (3 seeds) | waiting for mvsac's seeds 4, 5 "
+        "| -140.0 (met) |"
+    )
+    # 1.2 x the better of TD3 (1000) and SAC (800) is 1200: met, but td3_history's 1250 is above MVSAC's 1200
+    assert rows["HopperNoVel-v5"] == (
+        "| HopperNoVel-v5 | at least 1.2 x the better of td3 and sac, and above td3_history | final / the better of td3 "
+        "and sac | 1.20 (3 seeds) | no | 1.30 (met) |"
+    )
+    assert rows["HalfCheetahNoVel-v5"].endswith("| | waiting for mvsac, td3, sac and td3_history | |")
+    # 3700 of SAC's 4000 is within 10%; MVRL's 2000 is not
+    assert (
+        rows["HalfCheetah-v5"]
+        == "| HalfCheetah-v5 | within 10% of sac | final / sac's | 0.93 (3 seeds) | yes | 0.50 (not met) |"
+    )
+    for seed in (4, 5):
+        fake_run(results, "mvsac", "PendulumNoVel-v1", seed, [-1000.0, -160.0], steps=30_000)
+    groups, _ = report.hold_back(report.by_task(report.load_runs(results)))
+    pendulum = next(line for line in report.mvsac_goals(groups) if line.startswith("| PendulumNoVel-v1"))
+    # (-120 - 140 - 160 - 160 - 160) / 5 = -148: met
+    assert "| -148.0 (5 seeds) | yes |" in pendulum
+    # The page carries the goals once an mvsac run exists
+    assert "### MVSAC's goals" in report.benchmarks_page(results, tmp_path)
