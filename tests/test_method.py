@@ -524,12 +524,26 @@ def test_fixed_unit_scale_is_fitted_once_on_the_exploration_steps(counting_env_f
     assert loaded_scale.count.item() == 300 and th.equal(loaded_scale.scale(), divisor)
 
 
-def test_a_fixed_unit_scale_needs_a_batch_of_exploration_steps(counting_env_fn):
+def test_a_fixed_unit_scale_waits_for_a_batch_of_stored_steps(counting_env_fn):
+    # SB3's learning_starts=100 below batch_size=256, here 10 below 64: the scale is fitted once the buffer holds a batch
     settings = {**SMALL_POLICY, "history_unit_scale": True, "history_scale_fixed": True}
-    with pytest.raises(ValueError, match="learning_starts>=64"):
-        make_model(counting_env_fn, policy_kwargs=settings, learning_starts=10, batch_size=64)
-    # The running scale has nothing to fit
-    make_model(counting_env_fn, policy_kwargs={**settings, "history_scale_fixed": False}, learning_starts=10, batch_size=64)
+    model = make_model(counting_env_fn, n_envs=2, policy_kwargs=settings, learning_starts=10, batch_size=64)
+    scale = model.policy.history_scale
+    rng = np.random.default_rng(0)
+    stored = []
+    for steps in (10, 21, 1):
+        for _ in range(steps):
+            obs = rng.normal(size=(2, 3)) * [0.5, 20.0, 1.0]
+            add(model, obs, obs, rng.uniform(-1, 1, size=(2, 2)), [0.0, 0.0], [False, False])
+            stored.append(obs)
+        model.train(gradient_steps=1, batch_size=64)
+        if len(stored) * 2 < 64:
+            # 20 and 62 stored steps: not fitted, and the GRU reads the observations as they are
+            assert not scale.fitted and th.equal(scale.scale(), th.ones(3))
+    # At 64 stored steps, fitted on all of them
+    assert scale.count.item() == 64
+    np.testing.assert_allclose(scale.mean.numpy(), np.concatenate(stored).mean(axis=0), rtol=1e-4, atol=1e-5)
+    assert scale.scale()[1].item() > 5.0
 
 
 def test_stored_observations_are_normalised_as_the_samples(counting_env_fn):

@@ -262,13 +262,6 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         # The model's value wins over one saved with the model (e.g. load(..., cluster_sample_ratio=0))
         self.replay_buffer_kwargs["cluster_sample_ratio"] = self.cluster_sample_ratio
         super()._setup_model()
-        history_scale = self.policy.history_scale
-        if history_scale is not None and history_scale.fixed and self.learning_starts < self.batch_size:
-            raise ValueError(
-                f"history_scale_fixed fits the history input's scale once, on the {self.learning_starts} exploration "
-                f"steps stored when training starts: fewer than one batch ({self.batch_size}) is too few to measure "
-                f"it. Pass learning_starts>={self.batch_size} (the RL Zoo's MuJoCo settings use 10000)."
-            )
         self.history_lr_schedule = (
             self.lr_schedule if self.history_learning_rate is None else FloatSchedule(self.history_learning_rate)
         )
@@ -481,8 +474,10 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         # Detached loss tensors, read once at the end: no host sync per gradient step
         losses: Losses = {name: [] for name in self._loss_names}
         history_scale = self.policy.history_scale
-        if history_scale is not None and history_scale.fixed and not history_scale.fitted:
-            # Once, at the first update: the buffer then holds the learning_starts exploration steps
+        # A fixed scale is fitted once, at the first update whose buffer holds a batch: with learning_starts >= batch_size
+        # the first update, on the exploration steps; fewer steps are too few to measure, and the GRU reads them unscaled
+        unfitted = history_scale is not None and history_scale.fixed and not history_scale.fitted
+        if unfitted and self.replay_buffer.size() * self.n_envs >= self.batch_size:
             history_scale.fit(self.replay_buffer.stored_observations(self._vec_normalize_env))
         for _ in range(gradient_steps):
             self._n_updates += 1

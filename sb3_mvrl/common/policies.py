@@ -97,7 +97,9 @@ class MultiViewBasePolicy(BasePolicy):
     :param history_scale_bound: with ``history_unit_scale``, the root mean square at and below which a dimension is
         read as it is; a larger one is brought down to it
     :param history_scale_fixed: with ``history_unit_scale``, the statistics are fitted once, from the replay buffer
-        when training starts (the ``learning_starts`` random-exploration steps), instead of from every training batch
+        when training starts (the ``learning_starts`` random-exploration steps), instead of from every training batch;
+        with ``learning_starts`` below ``batch_size``, at the first update whose buffer holds a batch (the
+        observations read unscaled until then)
     :param normalize_future: the future head predicts its targets standardised by their running mean and
         variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
     :param future_symlog: the future head predicts ``symlog`` of the next observation (the reward as it is):

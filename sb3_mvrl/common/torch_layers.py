@@ -161,9 +161,10 @@ class UnitScale(RunningMoments):
 
     def fit(self, values: th.Tensor) -> None:
         """
-        Fit a fixed scale; the algorithm calls it once, when training starts and the scale is not :attr:`fitted`.
+        Fit a fixed scale; the algorithm calls it once, at the first update whose buffer holds a batch (the first
+        update when ``learning_starts >= batch_size``), while the scale is not :attr:`fitted`.
 
-        :param values: (n, dim) every observation stored when training starts
+        :param values: (n, dim) every observation stored then
         """
         self.update(values)
 
