@@ -95,13 +95,14 @@ def hold_back(
     kept: dict[tuple[str, int], dict[str, list[Run]]] = {}
     held: list[Run] = []
     for task, named in groups.items():
-        if reference not in named:
-            kept[task] = named
-            continue
-        seeds = {run.record["seed"] for run in named[reference]}
-        kept[task] = {name: [run for run in runs if run.record["seed"] in seeds] for name, runs in named.items()}
-        held += [run for runs in named.values() for run in runs if run.record["seed"] not in seeds]
-        kept[task] = {name: runs for name, runs in kept[task].items() if runs}
+        seeds = {run.record["seed"] for run in named.get(reference, [])}
+        kept[task] = {}
+        for name, runs in named.items():
+            # A task without a reference run is shown as it is
+            shown = [run for run in runs if not seeds or run.record["seed"] in seeds]
+            held += [run for run in runs if seeds and run.record["seed"] not in seeds]
+            if shown:
+                kept[task][name] = shown
     return kept, held
 
 
@@ -112,10 +113,7 @@ def held_back_line(held: list[Run], reference: str = "mvrl") -> list[str]:
     by_task_name: dict[tuple[str, str], list[int]] = defaultdict(list)
     for run in held:
         by_task_name[(run.record["env"], run.name)].append(run.record["seed"])
-    runs = "; ".join(
-        f"{name} on {env}, {'seed' if len(seeds) == 1 else 'seeds'} {', '.join(map(str, sorted(seeds)))}"
-        for (env, name), seeds in sorted(by_task_name.items())
-    )
+    runs = "; ".join(f"{name} on {env}, {seed_list(seeds)}" for (env, name), seeds in sorted(by_task_name.items()))
     return [
         f"Each table is on the seeds that {reference} has on its task. Finished but held back until {reference} has "
         f"their seeds: {runs}."
@@ -277,6 +275,11 @@ def and_list(names: list[str]) -> str:
 def seeds_text(count: int) -> str:
     """``1 seed``, ``3 seeds``."""
     return f"{count} seed{'' if count == 1 else 's'}"
+
+
+def seed_list(seeds: list[int] | set[int]) -> str:
+    """``seed 4``, ``seeds 4, 5``."""
+    return f"seed{'' if len(seeds) == 1 else 's'} {', '.join(map(str, sorted(seeds)))}"
 
 
 def rliable_note(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> list[str]:
@@ -849,10 +852,8 @@ def mvsac_goals(groups: dict[tuple[str, int], dict[str, list[Run]]]) -> list[str
         seeds = {name: {run.record["seed"] for run in runs} for name, runs in named.items()}
         needed = set().union(*(seeds[name] for name in (*goal.compared, "mvrl") if name in seeds))
         short = sorted(needed - seeds["mvsac"])
-        if short:
-            verdict = f"waiting for mvsac's {'seed' if len(short) == 1 else 'seeds'} {', '.join(map(str, short))}"
-        else:
-            verdict = "yes" if goal.met(means, "mvsac") else "no"
+        met = "yes" if goal.met(means, "mvsac") else "no"
+        verdict = f"waiting for mvsac's {seed_list(short)}" if short else met
         mvsac = f"{goal.text_of(means, 'mvsac')} ({seeds_text(len(seeds['mvsac']))})"
         mvrl = f"{goal.text_of(means, 'mvrl')} ({'met' if goal.met(means, 'mvrl') else 'not met'})" if "mvrl" in means else ""
         lines.append(f"| {goal.env} | {goal.text} | {goal.measure} | {mvsac} | {verdict} | {mvrl} |")
