@@ -166,8 +166,8 @@ REGRET_FIX: dict[str, Any] = {
 }
 
 
-# MVRL's class defaults since 1adca98, every one named (the RL Zoo files set history_unit_scale per task, so it is
-# named too): the base of the input-scaling runs
+# MVRL's class defaults from 1adca98 until the unit scale became one (defaults' version 1), every one named (the RL
+# Zoo files set history_unit_scale per task then, so it is named too): the base of the input-scaling runs
 DEFAULTS: dict[str, Any] = {
     "learning_rate": 3e-4,
     "history_learning_rate": None,
@@ -179,6 +179,8 @@ DEFAULTS: dict[str, Any] = {
 # The second input-scaling candidate (docs/design.md, "The next candidate"): each observed dimension divided by
 # max(1, RMS / 2), the RMS fitted once on the exploration steps
 FIXED_SCALE: dict[str, Any] = {"history_unit_scale": True, "history_scale_bound": 2.0, "history_scale_fixed": True}
+# The first candidate, the unit scale as it was: max(1, RMS), the RMS running over the training batches
+RUNNING_UNIT_SCALE: dict[str, Any] = {"history_unit_scale": True, "history_scale_bound": 1.0, "history_scale_fixed": False}
 
 
 def settings(base: dict[str, Any], **overrides: Any) -> dict[str, Any]:
@@ -241,7 +243,7 @@ def tuning_jobs() -> list[Job]:
         "cheetah_vecnorm_fast_heads": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS, **FAST_HEADS),
         # The history GRU reading each observed dimension divided by max(1, its running RMS): the velocities brought to
         # unit scale, the small dimensions read exactly as they are (unlike symlog and VecNormalize)
-        "cheetah_unit_scale": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_unit_scale": True}),
+        "cheetah_unit_scale": settings(PUBLISHED, cluster_freq=off, policy_kwargs=RUNNING_UNIT_SCALE),
         # Standardised targets at a tenth of the weight: about the published loss's weight on HalfCheetahNoVel-v5,
         # whose raw targets have a mean square near 0.16 (benchmarks/results/future_target_scale.jsonl)
         "cheetah_norm_coef": settings(PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}),
@@ -275,7 +277,7 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_symlog_future": settings(PUBLISHED, cluster_freq=off, policy_kwargs=symlog_both),
         "novelcheetah_vecnorm": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS),
         "novelcheetah_vecnorm_fast_heads": settings(PUBLISHED, cluster_freq=off, normalize=NORM_OBS, **FAST_HEADS),
-        "novelcheetah_unit_scale": settings(PUBLISHED, cluster_freq=off, policy_kwargs={"history_unit_scale": True}),
+        "novelcheetah_unit_scale": settings(PUBLISHED, cluster_freq=off, policy_kwargs=RUNNING_UNIT_SCALE),
         "novelcheetah_norm_coef": settings(
             PUBLISHED, cluster_freq=off, future_coef=0.1, policy_kwargs={"normalize_future": True}
         ),
@@ -517,7 +519,7 @@ def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) ->
 
 RUNNING = ".running"
 # Policy settings that did not exist when some runs were recorded, and what those runs had instead
-IMPLICIT_BEFORE: dict[str, Any] = {"history_unit_scale": False}
+IMPLICIT_BEFORE: dict[str, Any] = {"history_unit_scale": False, "history_scale_bound": 1.0, "history_scale_fixed": False}
 
 
 def status(job: Job, results: Path) -> str:

@@ -15,16 +15,12 @@ default: &mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300])"
 
 # === MuJoCo ===
-# The fully observed originals (HalfCheetah-v5, Hopper-v5, Walker2d-v5): the history GRU reads each observed
-# dimension divided by max(1, its running RMS), since their raw joint velocities saturate its gates (docs/design.md,
-# "The GRU's input brought to unit scale"). On HalfCheetah-v5 (tuning seeds 100 and 101) it took MVRL from 63% to
-# 92% of TD3; on HalfCheetahNoVel-v5 it lost, so the partially observed tasks and MVRL's default read them raw.
-# Hopper-v5 and Walker2d-v5 get it on the same grounds without a tuning run of their own; on Hopper-v5 the benchmark's
-# no-regret runs (seeds 1 to 3) ended at 183% of TD3 with it, on Walker2d-v5 at 536% (against a TD3 that has not
-# learned to walk at 1e5 steps).
+# Every task, fully observed or not, at the class defaults: the history GRU reads each observed dimension divided by
+# max(1, RMS / 2), the RMS fitted on the exploration steps, which brings the fast joint velocities of the originals
+# down and leaves every dimension of an RMS below 2 exactly as it is (docs/design.md, "One input scaling for every
+# task"). No per-task switch.
 HalfCheetah-v5:
   <<: *mujoco-defaults
-  policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True)"
 
 HalfCheetahNoVel-v5:
   <<: *mujoco-defaults
@@ -43,7 +39,6 @@ HalfCheetahMissing-v5:
 
 Hopper-v5:
   <<: *mujoco-defaults
-  policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True)"
 
 HopperNoVel-v5:
   <<: *mujoco-defaults
@@ -62,7 +57,6 @@ HopperMissing-v5:
 
 Walker2d-v5:
   <<: *mujoco-defaults
-  policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True)"
 
 Walker2dNoVel-v5:
   <<: *mujoco-defaults

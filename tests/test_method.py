@@ -15,6 +15,9 @@ from sb3_mvrl import MVRL
 from sb3_mvrl.mvrl.policies import FutureTargetNorm, MultiViewPolicy, UnitScale, future_loss
 
 SMALL_POLICY = dict(net_arch=[16], history_hidden_size=16, present_dim=16, future_dim=8)
+# The unit scale as it was before it became the default: max(1, RMS), the RMS running over the training batches
+RUNNING_SCALE = {"history_unit_scale": True, "history_scale_bound": 1.0, "history_scale_fixed": False}
+RAW_INPUT = {"history_unit_scale": False}
 
 
 def make_model(counting_env_fn, n_envs: int = 1, history_length: int = 5, **kwargs) -> MVRL:
@@ -335,7 +338,7 @@ def test_future_loss_kept_out_of_the_present_mlp(counting_env_fn, future_action,
 
 def test_history_symlog_transforms_only_the_history_input(counting_env_fn, tmp_path):
     model = make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, "history_symlog": True})
-    plain = make_model(counting_env_fn, policy_kwargs=SMALL_POLICY)
+    plain = make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, **RAW_INPUT})
     symlog, raw = model.critic.features_extractor, plain.critic.features_extractor
     raw.load_state_dict(symlog.state_dict())
     observations, window = th.randn(4, 3), 30 * th.randn(4, 5, 3)
@@ -381,8 +384,8 @@ def test_unit_scale_brings_only_large_dimensions_to_unit_scale():
 
 def test_history_unit_scale_transforms_only_the_history_input(counting_env_fn, tmp_path):
     settings = {**SMALL_POLICY, "share_features_extractor": False}
-    model = make_model(counting_env_fn, policy_kwargs={**settings, "history_unit_scale": True})
-    plain = make_model(counting_env_fn, policy_kwargs=settings)
+    model = make_model(counting_env_fn, policy_kwargs={**settings, **RUNNING_SCALE})
+    plain = make_model(counting_env_fn, policy_kwargs={**settings, **RAW_INPUT})
     policy = model.policy
     encoders = [policy.critic.features_extractor, policy.critic_target.features_extractor]
     encoders += [policy.actor.features_extractor, policy.actor_target.features_extractor]
@@ -424,16 +427,13 @@ def test_history_unit_scale_transforms_only_the_history_input(counting_env_fn, t
         assert th.equal(getattr(loaded.policy.history_scale, name), getattr(policy.history_scale, name)), name
 
 
-@pytest.mark.parametrize(
-    "scaling",
-    [{"history_unit_scale": True}, {"history_unit_scale": True, "history_scale_bound": 2.0, "history_scale_fixed": True}],
-    ids=["running", "fixed"],
-)
+@pytest.mark.parametrize("scaling", [RUNNING_SCALE, {}], ids=["running", "default"])
 def test_unit_scale_changes_nothing_where_every_observation_is_small(scaling):
-    # PendulumNoVel-v1 observes (cos, sin, 0): no dimension can exceed unit scale, so training is the same, bit for bit
-    # (that the scale does act on larger inputs is test_history_unit_scale_transforms_only_the_history_input's part)
+    # PendulumNoVel-v1 observes (cos, sin, 0): no dimension can exceed unit scale, so training with the default (a scale
+    # fixed after exploration, with a bound of 2) or the running scale is training on the raw input, bit for bit (that
+    # the scale does act on larger inputs is test_history_unit_scale_transforms_only_the_history_input's part)
     models = []
-    for policy_kwargs in (scaling, {}):
+    for policy_kwargs in (scaling, RAW_INPUT):
         model = MVRL(
             "MlpMultiViewPolicy",
             "PendulumNoVel-v1",
@@ -447,6 +447,13 @@ def test_unit_scale_changes_nothing_where_every_observation_is_small(scaling):
         )
         models.append(model.learn(300))
     scaled, plain = models
+    assert plain.policy.history_scale is None
+    if not scaling:
+        assert (scaled.policy.history_unit_scale, scaled.policy.history_scale_bound, scaled.policy.history_scale_fixed) == (
+            True,
+            2.0,
+            True,
+        )
     # Running: every batch of the 200 gradient steps; fixed: the steps stored when training started, once
     fitted = scaled.learning_starts + 1 if scaled.policy.history_scale.fixed else 200 * scaled.batch_size
     assert scaled.policy.history_scale.count.item() == fitted
@@ -525,10 +532,11 @@ def test_fixed_unit_scale_is_fitted_once_on_the_exploration_steps(counting_env_f
 
 
 def test_a_fixed_unit_scale_waits_for_a_batch_of_stored_steps(counting_env_fn):
-    # SB3's learning_starts=100 below batch_size=256, here 10 below 64: the scale is fitted once the buffer holds a batch
-    settings = {**SMALL_POLICY, "history_unit_scale": True, "history_scale_fixed": True}
-    model = make_model(counting_env_fn, n_envs=2, policy_kwargs=settings, learning_starts=10, batch_size=64)
+    # SB3's learning_starts=100 below batch_size=256, here 10 below 64: the default scale is fitted once the buffer
+    # holds a batch
+    model = make_model(counting_env_fn, n_envs=2, learning_starts=10, batch_size=64)
     scale = model.policy.history_scale
+    assert scale.fixed and scale.bound == 2.0
     rng = np.random.default_rng(0)
     stored = []
     for steps in (10, 21, 1):
@@ -569,7 +577,28 @@ def test_stored_observations_are_normalised_as_the_samples(counting_env_fn):
 @pytest.mark.parametrize("settings", [{"history_scale_bound": 2.0}, {"history_scale_fixed": True}])
 def test_unit_scale_settings_need_the_unit_scale(counting_env_fn, settings):
     with pytest.raises(ValueError, match="history_unit_scale=True"):
-        make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, **settings})
+        make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, **RAW_INPUT, **settings})
+
+
+@pytest.mark.parametrize(
+    "settings, unit_scale",
+    [({}, True), ({"history_symlog": True}, False), ({"views": ("present", "future")}, False)],
+    ids=["default", "symlog", "no-history"],
+)
+def test_the_default_unit_scale_stands_aside_where_the_gru_reads_no_raw_input(counting_env_fn, settings, unit_scale):
+    # On by default wherever the GRU reads the observations as they are; symlog or a policy without the history view
+    # build with no scale and no error, and the resolved options are what the model saves
+    model = make_model(counting_env_fn, policy_kwargs={**SMALL_POLICY, **settings})
+    policy = model.policy
+    assert policy.history_unit_scale is unit_scale and (policy.history_scale is not None) is unit_scale
+    saved = policy._get_constructor_parameters()
+    expected = (True, 2.0, True) if unit_scale else (False, None, None)
+    assert (saved["history_unit_scale"], saved["history_scale_bound"], saved["history_scale_fixed"]) == expected
+    # The policy alone, rebuilt from its saved parameters, reads the window as the original does
+    rebuilt = type(policy)(**saved)
+    assert rebuilt.history_unit_scale is unit_scale and (rebuilt.history_scale is not None) is unit_scale
+    if unit_scale:
+        assert rebuilt.history_scale.bound == 2.0 and rebuilt.history_scale.fixed
 
 
 @pytest.mark.parametrize(

@@ -5,7 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from stable_baselines3.common.save_util import load_from_zip_file
+import torch as th
+from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 
 from sb3_mvrl import MVRL, MVSAC
 from sb3_mvrl.common import off_policy
@@ -33,20 +34,23 @@ def test_a_model_saved_with_the_raw_history_input_keeps_it(algo):
 
 @pytest.mark.parametrize("algo", [MVRL, MVSAC])
 def test_a_changed_default_leaves_the_models_saved_before_it_as_they_were(algo, monkeypatch, tmp_path):
-    # A default changed at version 1 (history_gain, which only initialises weights that the saved ones replace, so the
-    # saved file still loads): a model saved before it gets the old value, one saved after it today's
-    monkeypatch.setattr(off_policy, "POLICY_DEFAULT_CHANGES", ((1, {"history_gain": 0.5}),))
-    monkeypatch.setattr(off_policy, "POLICY_DEFAULTS_VERSION", 1)
+    # One more default changed after today's (history_gain, which only initialises weights that the saved ones replace,
+    # so the saved file still loads): a model saved before it gets the old value, one saved after it today's
+    version = off_policy.POLICY_DEFAULTS_VERSION + 1
+    monkeypatch.setattr(
+        off_policy, "POLICY_DEFAULT_CHANGES", (*off_policy.POLICY_DEFAULT_CHANGES, (version, {"history_gain": 0.5}))
+    )
+    monkeypatch.setattr(off_policy, "POLICY_DEFAULTS_VERSION", version)
     old = algo.load(DATA / f"{algo.__name__.lower()}_pendulum_novel.zip", device="cpu")
     assert old.policy_defaults_version == 0 and old.policy.history_gain == 0.5
     assert old.policy_kwargs["history_gain"] == 0.5
     np.testing.assert_allclose(act(old), saved_actions(algo.__name__.lower()), rtol=0, atol=1e-6)
 
     new = algo("MlpMultiViewPolicy", "PendulumNoVel-v1", policy_kwargs=dict(net_arch=[16]), device="cpu")
-    assert new.policy_defaults_version == 1 and new.policy.history_gain == 1.0
+    assert new.policy_defaults_version == version and new.policy.history_gain == 1.0
     new.save(tmp_path / "new")
     loaded = algo.load(tmp_path / "new", device="cpu")
-    assert loaded.policy_defaults_version == 1 and loaded.policy.history_gain == 1.0
+    assert loaded.policy_defaults_version == version and loaded.policy.history_gain == 1.0
     # Saved again, the old model names the value it was rebuilt with
     old.save(tmp_path / "old")
     again = algo.load(tmp_path / "old", device="cpu")
@@ -60,3 +64,44 @@ def test_changes_apply_oldest_first(monkeypatch):
     assert off_policy.policy_defaults_before(0) == {"history_gain": 1.0, "future_dim": 32}
     assert off_policy.policy_defaults_before(2) == {"history_gain": 0.5}
     assert off_policy.policy_defaults_before(3) == {}
+
+
+@pytest.mark.parametrize("algo", [MVRL, MVSAC])
+def test_a_model_saved_with_the_running_unit_scale_keeps_it(algo, tmp_path):
+    # Before the defaults' version 1 a user who passed history_unit_scale=True alone got the running scale with a bound of
+    # 1; such a file (written here as that code saved it: no version, only the option the user passed) must load with
+    # that scale, its statistics and its actions, not today's fixed scale with a bound of 2
+    running = {"history_unit_scale": True, "history_scale_bound": 1.0, "history_scale_fixed": False}
+    model = algo(
+        "MlpMultiViewPolicy",
+        "PendulumNoVel-v1",
+        learning_starts=64,
+        batch_size=32,
+        buffer_size=1_000,
+        policy_kwargs={"net_arch": [16], "history_hidden_size": 8, **running},
+        seed=0,
+        device="cpu",
+    ).learn(100)
+    model.save(tmp_path / "new")
+    data, params, _ = load_from_zip_file(tmp_path / "new", device="cpu")
+    assert data["policy_defaults_version"] == off_policy.POLICY_DEFAULTS_VERSION >= 1
+    del data["policy_defaults_version"]
+    data["policy_kwargs"] = {key: value for key, value in data["policy_kwargs"].items() if key not in running}
+    data["policy_kwargs"]["history_unit_scale"] = True
+    save_to_zip_file(tmp_path / "old", data=data, params=params)
+
+    old = algo.load(tmp_path / "old", device="cpu")
+    assert old.policy_defaults_version == 0
+    scale = old.policy.history_scale
+    assert (
+        not scale.fixed
+        and scale.bound == 1.0
+        and (old.policy.history_scale_bound, old.policy.history_scale_fixed)
+        == (
+            1.0,
+            False,
+        )
+    )
+    for name in ("mean", "var", "count"):
+        assert th.equal(getattr(scale, name), getattr(model.policy.history_scale, name)), name
+    np.testing.assert_array_equal(act(old), act(model))

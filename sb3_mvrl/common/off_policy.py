@@ -39,7 +39,11 @@ SelfMultiViewOffPolicyAlgorithm = TypeVar("SelfMultiViewOffPolicyAlgorithm", bou
 # Each change of a policy option's default: the version that made it and the values the options had before. A model
 # saved at an earlier version (0: before versions were recorded) names only the options its user passed, so it is
 # rebuilt with the values it was trained with, not today's defaults
-POLICY_DEFAULT_CHANGES: tuple[tuple[int, dict[str, Any]], ...] = ()
+POLICY_DEFAULT_CHANGES: tuple[tuple[int, dict[str, Any]], ...] = (
+    # The history GRU reads its window at unit scale, fitted after exploration with a bound of 2 (docs/design.md, "One
+    # input scaling for every task"); before, the raw observations, and a unit scale that ran with a bound of 1
+    (1, {"history_unit_scale": False, "history_scale_bound": 1.0, "history_scale_fixed": False}),
+)
 POLICY_DEFAULTS_VERSION = max((version for version, _ in POLICY_DEFAULT_CHANGES), default=0)
 
 

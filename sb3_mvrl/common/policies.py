@@ -91,15 +91,17 @@ class MultiViewBasePolicy(BasePolicy):
     :param history_symlog: the history GRU reads ``symlog(x) = sign(x) * log(1 + abs(x))`` of the window's observations,
         so that large observations (joint velocities) do not saturate its gates
     :param history_unit_scale: the history GRU reads each observed dimension divided by max(1, its root mean square
-        / ``history_scale_bound``) (:class:`UnitScale`, saved with the policy), the statistics running over the
-        training batches or fitted once (``history_scale_fixed``): large observations are brought down to the bound,
-        small ones are read exactly as they are
-    :param history_scale_bound: with ``history_unit_scale``, the root mean square at and below which a dimension is
-        read as it is; a larger one is brought down to it
-    :param history_scale_fixed: with ``history_unit_scale``, the statistics are fitted once, from the replay buffer
-        when training starts (the ``learning_starts`` random-exploration steps), instead of from every training batch;
+        / ``history_scale_bound``) (:class:`UnitScale`, saved with the policy), the statistics fitted once after
+        exploration or running over the training batches (``history_scale_fixed``): large observations (joint
+        velocities) are brought down to the bound, small ones are read exactly as they are, so that a task whose
+        observations are all small trains as with the raw input, bit for bit. None (the default): on, unless the
+        GRU reads ``history_symlog`` or the views have no history; False: the raw observations
+    :param history_scale_bound: with the unit scale, the root mean square at and below which a dimension is read as it
+        is; a larger one is brought down to it. None: 2.0 (1.0 before the defaults' version 1)
+    :param history_scale_fixed: with the unit scale, the statistics are fitted once, from the replay buffer when
+        training starts (the ``learning_starts`` random-exploration steps), instead of from every training batch;
         with ``learning_starts`` below ``batch_size``, at the first update whose buffer holds a batch (the
-        observations read unscaled until then)
+        observations read unscaled until then). None: True (False before the defaults' version 1)
     :param normalize_future: the future head predicts its targets standardised by their running mean and
         variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
     :param future_symlog: the future head predicts ``symlog`` of the next observation (the reward as it is):
@@ -135,9 +137,9 @@ class MultiViewBasePolicy(BasePolicy):
         future_trains_present: bool = True,
         history_gain: float = 1.0,
         history_symlog: bool = False,
-        history_unit_scale: bool = False,
-        history_scale_bound: float = 1.0,
-        history_scale_fixed: bool = False,
+        history_unit_scale: bool | None = None,
+        history_scale_bound: float | None = None,
+        history_scale_fixed: bool | None = None,
         normalize_future: bool = False,
         future_symlog: bool = False,
         share_features_extractor: bool = True,
@@ -168,20 +170,17 @@ class MultiViewBasePolicy(BasePolicy):
         else:
             actor_arch, critic_arch = net_arch["pi"], net_arch["qf"]
         options["views"] = tuple(views)
+        obs_dim = int(np.prod(observation_space.shape))
+        # One instance for every encoder and target: they all read the window through the same statistics. Its options
+        # are kept resolved, so that the saved parameters rebuild this policy whatever the defaults become
+        history_scale = self._make_history_scale(obs_dim, options)
         for name, value in options.items():
             setattr(self, name, value)
-        obs_dim = int(np.prod(observation_space.shape))
-        # One instance for every encoder and target: they all read the window through the same statistics
-        if not history_unit_scale and (history_scale_bound != 1.0 or history_scale_fixed):
-            raise ValueError(
-                "history_scale_bound and history_scale_fixed set up history_unit_scale, which is off: pass "
-                "history_unit_scale=True or leave them at their defaults (1.0 and False)."
-            )
-        self.history_scale = UnitScale(obs_dim, history_scale_bound, history_scale_fixed) if history_unit_scale else None
+        self.history_scale = history_scale
         self.action_dim = int(np.prod(action_space.shape))
         self.extractor_kwargs = {
             **{name: options[name] for name in EXTRACTOR_OPTIONS},
-            "history_scale": self.history_scale,
+            "history_scale": history_scale,
             "activation_fn": activation_fn,
         }
         for name, on in (("normalize_future", normalize_future), ("future_symlog", future_symlog)):
@@ -194,6 +193,33 @@ class MultiViewBasePolicy(BasePolicy):
             raise ValueError("normalize_future and future_symlog are two choices of the future head's targets: pick one.")
         self.future_norm = FutureTargetNorm(obs_dim + 1) if normalize_future else None
         self._build(lr_schedule, actor_arch, critic_arch)
+
+    @staticmethod
+    def _make_history_scale(obs_dim: int, options: dict[str, Any]) -> UnitScale | None:
+        """
+        Resolve the unit scale's options in place (None: the default) and build the scale they ask for.
+
+        :param obs_dim: number of observed dimensions
+        :param options: the policy's options, ``history_unit_scale``, ``history_scale_bound`` and
+            ``history_scale_fixed`` among them
+        :return: the scale, or None when the GRU reads the raw observations
+        """
+        if options["history_unit_scale"] is None:
+            # The default reads the window at unit scale wherever the GRU reads it as it is
+            options["history_unit_scale"] = "history" in options["views"] and not options["history_symlog"]
+        if not options["history_unit_scale"]:
+            # 1.0 and False were these options' values while the scale was off by default (saved models name them)
+            if options["history_scale_fixed"] or options["history_scale_bound"] not in (None, 1.0):
+                raise ValueError(
+                    "history_scale_bound and history_scale_fixed set up history_unit_scale, which is off: pass "
+                    "history_unit_scale=True or leave them unset."
+                )
+            return None
+        if options["history_scale_bound"] is None:
+            options["history_scale_bound"] = 2.0
+        if options["history_scale_fixed"] is None:
+            options["history_scale_fixed"] = True
+        return UnitScale(obs_dim, options["history_scale_bound"], options["history_scale_fixed"])
 
     def make_extractor(self) -> MultiViewExtractor:
         """
