@@ -113,7 +113,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--summary", action="store_true", help="print the results file as a markdown table and stop")
     parser.add_argument("--envs", nargs="+", help="env ids")
-    parser.add_argument("--seeds", nargs="+", type=int, help="tuning seeds only (never 1 to 5)")
+    # The check reads no return, so it chooses nothing: on the benchmark's seeds it only tells whether their runs change
+    # under the scale (where every divisor is 1, they do not)
+    parser.add_argument("--seeds", nargs="+", type=int, help="training seeds")
     parser.add_argument("--updates", type=int, default=200, help="gradient steps after learning_starts")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON-lines file to append to")

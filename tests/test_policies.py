@@ -90,7 +90,10 @@ def test_a_chunk_longer_than_the_window_reads_it_in_one_step():
 def test_training_mode_reaches_every_module_and_spares_the_targets(share):
     policy = MVRL("MlpMultiViewPolicy", "Pendulum-v1", policy_kwargs=dict(share_features_extractor=share)).policy
     online = [*policy.actor.modules(), *policy.critic.modules()]
-    targets = [*policy.actor_target.modules(), *policy.critic_target.modules()]
+    # The one UnitScale of the history input is shared by the online encoders and their targets, and acts the same in
+    # either mode: it follows the online modules
+    assert policy.history_scale is not None
+    targets = [m for m in (*policy.actor_target.modules(), *policy.critic_target.modules()) if m is not policy.history_scale]
     for mode in (False, True, True, False):
         policy.set_training_mode(mode)
         assert policy.training == mode and all(module.training == mode for module in online)
