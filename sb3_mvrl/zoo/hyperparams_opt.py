@@ -16,7 +16,7 @@ NET_ARCH_NAMES = ["small", "medium", "big"]
 FUTURE_TARGETS = ("raw", "standardised", "symlog")
 # What the history GRU reads: the observations as they are, through symlog (history_symlog), or each dimension
 # divided by max(1, RMS / 2), fitted after exploration (history_unit_scale at its defaults, the class default). A
-# trial stored before the defaults' version 1 (sb3-mvrl 0.x, docs/changelog.md) ran "unit_scale" with the running RMS
+# trial stored before the policy defaults' version 1 (docs/changelog.md) ran "unit_scale" with the running RMS
 # and a bound of 1; the choices stay as they were, so that a shared study goes on
 HISTORY_INPUTS = ("raw", "symlog", "unit_scale")
 # Each categorical: the bool param that trials stored before it held, the choice that bool meant, and the policy
