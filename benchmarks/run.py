@@ -343,8 +343,8 @@ def tuning_jobs() -> list[Job]:
     # MVSAC's encoder ownership (docs/design.md, "Who trains MVSAC's encoder"): one encoder trained by the critic and
     # future losses, read detached by the actor (the default), against an encoder of the actor's own
     ownership = {
-        "pendulum_mvsac_shared": {"policy_kwargs": {"share_features_extractor": True}},
-        "pendulum_mvsac_own_encoder": {"policy_kwargs": {"share_features_extractor": False}},
+        "pendulum_mvsac_shared": {"policy_kwargs": {"share_features_extractor": True, "history_unit_scale": False}},
+        "pendulum_mvsac_own_encoder": {"policy_kwargs": {"share_features_extractor": False, "history_unit_scale": False}},
     }
     return jobs + [
         Job("mvsac", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")

@@ -106,9 +106,10 @@ def test_dry_run_lists_what_is_done(tmp_path: Path):
 
 
 def test_tuning_variants_keep_their_settings_whatever_the_file_sets():
-    # mvrl.yml turns history_unit_scale on for HalfCheetah-v5: a tuning variant that does not ask for it must not get it
+    # mvrl.yml turns history_unit_scale on for HalfCheetah-v5 and the class default is on: a tuning variant names the
+    # input it ran with, and no file or default changes it
     for job in run.suite_jobs("tuning"):
-        if job.algo != "mvrl":
+        if job.algo not in ("mvrl", "mvsac"):
             continue
         arguments = run.hyperparams_arguments(job)
         policy_kwargs = ast.literal_eval(next(a for a in arguments if a.startswith("policy_kwargs:")).split(":", 1)[1])

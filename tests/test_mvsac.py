@@ -327,7 +327,7 @@ def test_policy_options_have_one_home(tmp_path):
         history_symlog=False,
         history_unit_scale=True,
         history_scale_bound=1.5,
-        history_scale_fixed=True,
+        history_scale_fixed=False,
         normalize_future=True,
         future_symlog=False,
         share_features_extractor=False,

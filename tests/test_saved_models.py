@@ -9,7 +9,7 @@ import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 
 from sb3_mvrl import MVRL, MVSAC
-from sb3_mvrl.common import off_policy
+from sb3_mvrl.common import defaults
 
 DATA = Path(__file__).resolve().parent / "data"
 sys.path.insert(0, str(DATA))
@@ -36,11 +36,11 @@ def test_a_model_saved_with_the_raw_history_input_keeps_it(algo):
 def test_a_changed_default_leaves_the_models_saved_before_it_as_they_were(algo, monkeypatch, tmp_path):
     # One more default changed after today's (history_gain, which only initialises weights that the saved ones replace,
     # so the saved file still loads): a model saved before it gets the old value, one saved after it today's
-    version = off_policy.POLICY_DEFAULTS_VERSION + 1
+    version = defaults.POLICY_DEFAULTS_VERSION + 1
     monkeypatch.setattr(
-        off_policy, "POLICY_DEFAULT_CHANGES", (*off_policy.POLICY_DEFAULT_CHANGES, (version, {"history_gain": 0.5}))
+        defaults, "POLICY_DEFAULT_CHANGES", (*defaults.POLICY_DEFAULT_CHANGES, (version, {"history_gain": 0.5}))
     )
-    monkeypatch.setattr(off_policy, "POLICY_DEFAULTS_VERSION", version)
+    monkeypatch.setattr(defaults, "POLICY_DEFAULTS_VERSION", version)
     old = algo.load(DATA / f"{algo.__name__.lower()}_pendulum_novel.zip", device="cpu")
     assert old.policy_defaults_version == 0 and old.policy.history_gain == 0.5
     assert old.policy_kwargs["history_gain"] == 0.5
@@ -60,10 +60,10 @@ def test_a_changed_default_leaves_the_models_saved_before_it_as_they_were(algo, 
 def test_changes_apply_oldest_first(monkeypatch):
     # history_gain changed twice (1.0 -> 0.5 at version 2, 0.5 -> 0.25 at version 3): each version gets its own value
     changes = ((3, {"history_gain": 0.5}), (2, {"history_gain": 1.0, "future_dim": 32}))
-    monkeypatch.setattr(off_policy, "POLICY_DEFAULT_CHANGES", changes)
-    assert off_policy.policy_defaults_before(0) == {"history_gain": 1.0, "future_dim": 32}
-    assert off_policy.policy_defaults_before(2) == {"history_gain": 0.5}
-    assert off_policy.policy_defaults_before(3) == {}
+    monkeypatch.setattr(defaults, "POLICY_DEFAULT_CHANGES", changes)
+    assert defaults.policy_defaults_before(0) == {"history_gain": 1.0, "future_dim": 32}
+    assert defaults.policy_defaults_before(2) == {"history_gain": 0.5}
+    assert defaults.policy_defaults_before(3) == {}
 
 
 @pytest.mark.parametrize("algo", [MVRL, MVSAC])
@@ -84,7 +84,7 @@ def test_a_model_saved_with_the_running_unit_scale_keeps_it(algo, tmp_path):
     ).learn(100)
     model.save(tmp_path / "new")
     data, params, _ = load_from_zip_file(tmp_path / "new", device="cpu")
-    assert data["policy_defaults_version"] == off_policy.POLICY_DEFAULTS_VERSION >= 1
+    assert data["policy_defaults_version"] == defaults.POLICY_DEFAULTS_VERSION >= 1
     del data["policy_defaults_version"]
     data["policy_kwargs"] = {key: value for key, value in data["policy_kwargs"].items() if key not in running}
     data["policy_kwargs"]["history_unit_scale"] = True
@@ -105,3 +105,25 @@ def test_a_model_saved_with_the_running_unit_scale_keeps_it(algo, tmp_path):
     for name in ("mean", "var", "count"):
         assert th.equal(getattr(scale, name), getattr(model.policy.history_scale, name)), name
     np.testing.assert_array_equal(act(old), act(model))
+
+
+@pytest.mark.parametrize("saved_before", ["the bound and the mode", "the unit scale"])
+def test_a_policy_saved_alone_before_an_option_existed_keeps_what_it_trained_with(saved_before, tmp_path):
+    # policy.save() writes every option that exists then; a file from before the bound and the mode existed names
+    # history_unit_scale=True alone (the running scale, bound 1), one from before the unit scale names none (raw input)
+    running = {"history_unit_scale": True, "history_scale_bound": 1.0, "history_scale_fixed": False}
+    settings = running if saved_before == "the bound and the mode" else {"history_unit_scale": False}
+    model = MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", policy_kwargs={"net_arch": [16], **settings}, device="cpu")
+    model.policy.save(tmp_path / "policy.pth")
+    saved = th.load(tmp_path / "policy.pth", weights_only=False)
+    gone = ("history_scale_bound", "history_scale_fixed") if saved_before == "the bound and the mode" else tuple(running)
+    saved["data"] = {key: value for key, value in saved["data"].items() if key not in gone}
+    th.save(saved, tmp_path / "old.pth")
+    loaded = type(model.policy).load(tmp_path / "old.pth", device="cpu")
+    assert loaded.history_unit_scale is model.policy.history_unit_scale
+    if model.policy.history_unit_scale:
+        assert (loaded.history_scale.bound, loaded.history_scale.fixed) == (1.0, False)
+    else:
+        assert loaded.history_scale is None
+    for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.state_dict().items(), strict=True):
+        assert th.equal(a, b), name

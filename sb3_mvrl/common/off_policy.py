@@ -23,6 +23,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule
 from torch.nn import functional as F
 
+from sb3_mvrl.common import defaults
 from sb3_mvrl.common.buffers import LABEL_DTYPE, MAX_CLUSTERS, MultiViewReplayBuffer, MultiViewReplayBufferSamples
 from sb3_mvrl.common.checks import (
     check_cluster_sample_ratio,
@@ -36,29 +37,6 @@ from sb3_mvrl.common.policies import MultiViewBasePolicy
 from sb3_mvrl.common.torch_layers import MultiViewCritic, check_spaces, future_loss
 
 SelfMultiViewOffPolicyAlgorithm = TypeVar("SelfMultiViewOffPolicyAlgorithm", bound="MultiViewOffPolicyAlgorithm")
-# Each change of a policy option's default: the version that made it and the values the options had before. A model
-# saved at an earlier version (0: before versions were recorded) names only the options its user passed, so it is
-# rebuilt with the values it was trained with, not today's defaults
-POLICY_DEFAULT_CHANGES: tuple[tuple[int, dict[str, Any]], ...] = (
-    # The history GRU reads its window at unit scale, fitted after exploration with a bound of 2 (docs/design.md, "One
-    # input scaling for every task"); before, the raw observations, and a unit scale that ran with a bound of 1
-    (1, {"history_unit_scale": False, "history_scale_bound": 1.0, "history_scale_fixed": False}),
-)
-POLICY_DEFAULTS_VERSION = max((version for version, _ in POLICY_DEFAULT_CHANGES), default=0)
-
-
-def policy_defaults_before(version: int) -> dict[str, Any]:
-    """
-    :param version: the defaults' version that a model was saved at
-    :return: the policy options whose default has changed since, with the value each had at that version
-    """
-    values: dict[str, Any] = {}
-    # The oldest change after the version holds the value of then
-    for changed_in, before in sorted(POLICY_DEFAULT_CHANGES, key=lambda change: change[0], reverse=True):
-        if changed_in > version:
-            values.update(before)
-    return values
-
 
 Losses = dict[str, list[th.Tensor]]
 
@@ -243,12 +221,12 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
 
     def _setup_new_model(self) -> None:
         """Build a new model (not a loaded one) at today's defaults, and record their version with it."""
-        self.policy_defaults_version = POLICY_DEFAULTS_VERSION
+        self.policy_defaults_version = defaults.POLICY_DEFAULTS_VERSION
         self._setup_model()
 
     def _setup_model(self) -> None:
         # A loaded model gets the options that it did not name at the values of its version, not today's defaults
-        self.policy_kwargs = {**policy_defaults_before(self.policy_defaults_version), **self.policy_kwargs}
+        self.policy_kwargs = {**defaults.policy_defaults_before(self.policy_defaults_version), **self.policy_kwargs}
         # load(clustering_kwargs=None) means none, as in the constructor
         self.clustering_kwargs = self.clustering_kwargs or {}
         self._check_params()

@@ -5,15 +5,17 @@ The policy that MVRL's and MVSAC's policies share: encoders, twin critics and th
 
 from abc import abstractmethod
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.common.utils import get_device
 from torch import nn
 
+from sb3_mvrl.common import defaults
 from sb3_mvrl.common.checks import check_history_length
 from sb3_mvrl.common.history import HistoryState, empty_history, push_history, reset_history
 from sb3_mvrl.common.torch_layers import (
@@ -26,6 +28,7 @@ from sb3_mvrl.common.torch_layers import (
     symlog,
 )
 
+SelfMultiViewBasePolicy = TypeVar("SelfMultiViewBasePolicy", bound="MultiViewBasePolicy")
 # The options that every encoder is built with as they are (besides the activation and the shared history_scale)
 EXTRACTOR_OPTIONS = (
     "views",
@@ -211,7 +214,8 @@ class MultiViewBasePolicy(BasePolicy):
             # 1.0 and False were these options' values while the scale was off by default (saved models name them)
             if options["history_scale_fixed"] or options["history_scale_bound"] not in (None, 1.0):
                 raise ValueError(
-                    "history_scale_bound and history_scale_fixed set up history_unit_scale, which is off: pass "
+                    "history_scale_bound and history_scale_fixed set up history_unit_scale, which is off (passed as "
+                    "False, or left to the default beside history_symlog or views without 'history'): pass "
                     "history_unit_scale=True or leave them unset."
                 )
             return None
@@ -288,6 +292,23 @@ class MultiViewBasePolicy(BasePolicy):
         history_ids = {id(p) for p in history}
         others = [p for p in module.parameters() if id(p) not in history_ids]
         return [{"params": others}, *([{"params": history, "name": "history"}] if history else [])]
+
+    @classmethod
+    def load(cls: type[SelfMultiViewBasePolicy], path: str, device: th.device | str = "auto") -> SelfMultiViewBasePolicy:
+        """
+        Load a policy saved by ``save`` (SB3's ``BasePolicy.load``). Its file names every option that existed when it was
+        saved, so an option that it lacks came later: it gets the value of before its default changed, the one the
+        policy was trained with.
+
+        :param path: the file
+        :param device: the device to load it on
+        :return: the policy
+        """
+        device = get_device(device)
+        saved = th.load(path, map_location=device, weights_only=False)
+        policy = cls(**{**defaults.policy_defaults_before(0), **saved["data"]})
+        policy.load_state_dict(saved["state_dict"])
+        return policy.to(device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

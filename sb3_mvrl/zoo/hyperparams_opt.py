@@ -53,6 +53,9 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         "future_trains_present",
     )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
+    if "history_input" not in hyperparams and "history_symlog" not in hyperparams:
+        # A trial stored before the GRU's input was sampled at all ran on the raw observations, the default of then
+        hyperparams["history_input"] = "raw"
     for name, (stored_before, stored_true, flags) in CHOICES.items():
         if stored_before in hyperparams:
             # A trial stored before the choice became one categorical holds a bool

@@ -35,6 +35,9 @@ def act(model: MVRL | MVSAC) -> np.ndarray:
 
 
 def main() -> None:
+    # The files stand for the defaults of the commit that wrote them: a new default needs new files beside them
+    if (DATA / "saved_models_actions.npz").exists():
+        raise SystemExit("The saved models exist: move them away first (tests/test_saved_models.py reads them).")
     th.set_num_threads(1)
     expected = {}
     for algo in (MVRL, MVSAC):
