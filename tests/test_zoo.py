@@ -242,6 +242,10 @@ def test_sampler_builds_mvrl():
             old = {k: v for k, v in trial.params.items() if k != "history_input"}
             old["history_symlog"] = trial.params["history_input"] == "symlog"
             assert convert_mvrl_params(old) == params
+            if trial.params["history_input"] == "raw":
+                # And one stored before the GRU's input was sampled at all: it ran raw, whatever the default is now
+                del old["history_symlog"]
+                assert convert_mvrl_params(old) == params
         model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
         assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]
