@@ -242,6 +242,10 @@ def test_sampler_builds_mvrl():
             old = {k: v for k, v in trial.params.items() if k != "history_input"}
             old["history_symlog"] = trial.params["history_input"] == "symlog"
             assert convert_mvrl_params(old) == params
+            if trial.params["history_input"] == "raw":
+                # And one stored before the GRU's input was sampled at all: it ran raw, whatever the default is now
+                del old["history_symlog"]
+                assert convert_mvrl_params(old) == params
         model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
         assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]
@@ -343,10 +347,11 @@ def test_mvrl_budget_matches_td3():
         assert history[env_id]["env_wrapper"] == [{"rl_zoo3.wrappers.HistoryWrapper": {"horizon": 15}}]
         if env_id != "PendulumNoVel-v1":
             assert td3[env_id]["policy_kwargs"] == "dict(net_arch=[400, 300])"
-            # The same MLP; the fully observed originals' history GRU reads their velocities brought to unit scale
+            # The same MLP; the fully observed originals' history GRU keeps the running unit scale of their benchmark
+            # runs, until their tuning runs settle it (docs/design.md); every other task reads it at the default
             fully_observed = env_id in ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
-            unit_scale = ", history_unit_scale=True" if fully_observed else ""
-            assert mvrl[env_id]["policy_kwargs"] == f"dict(net_arch=[400, 300]{unit_scale})"
+            running = ", history_unit_scale=True, history_scale_bound=1.0, history_scale_fixed=False"
+            assert mvrl[env_id]["policy_kwargs"] == f"dict(net_arch=[400, 300]{running if fully_observed else ''})"
             assert (mvrl[env_id]["noise_type"], mvrl[env_id]["noise_std"]) == (
                 td3[env_id]["noise_type"],
                 td3[env_id]["noise_std"],

@@ -15,7 +15,9 @@ NET_ARCH_NAMES = ["small", "medium", "big"]
 # observation (future_symlog)
 FUTURE_TARGETS = ("raw", "standardised", "symlog")
 # What the history GRU reads: the observations as they are, through symlog (history_symlog), or each dimension
-# divided by max(1, its running RMS) (history_unit_scale at its default bound and running statistics)
+# divided by max(1, RMS / 2), fitted after exploration (history_unit_scale at its defaults, the class default). A
+# trial stored before the policy defaults' version 1 (docs/changelog.md) ran "unit_scale" with the running RMS
+# and a bound of 1; the choices stay as they were, so that a shared study goes on
 HISTORY_INPUTS = ("raw", "symlog", "unit_scale")
 # Each categorical: the bool param that trials stored before it held, the choice that bool meant, and the policy
 # kwarg that each choice other than "raw" turns on
@@ -51,6 +53,9 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         "future_trains_present",
     )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
+    if "history_input" not in hyperparams and "history_symlog" not in hyperparams:
+        # A trial stored before the GRU's input was sampled at all ran on the raw observations, the default of then
+        hyperparams["history_input"] = "raw"
     for name, (stored_before, stored_true, flags) in CHOICES.items():
         if stored_before in hyperparams:
             # A trial stored before the choice became one categorical holds a bool
