@@ -122,8 +122,8 @@ def test_base_env_id_is_the_registered_original() -> None:
     assert base_env_id("PendulumNoVel-v1") == "Pendulum-v1"
     for env_id in ("HalfCheetah-v5", "NoVel-v1", "CartPole"):
         assert base_env_id(env_id) == env_id
-    if "PendulumNoVel-v1" in gym.registry:
-        assert gym.spec("PendulumNoVel-v1").entry_point != ENTRY_POINT
+    # PendulumNoVel-v1 is the package's own registration, not a corruption wrapper's
+    assert "PendulumNoVel-v1" in gym.registry and gym.spec("PendulumNoVel-v1").entry_point != ENTRY_POINT
     # A second registration is a silent no-op
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -260,8 +260,9 @@ def test_corruption_is_reproducible(name: str, variant: str) -> None:
         observations, base_observations = _paired(gym.make(env_id), base_id, seed=seed, n_steps=400)
         return observations != base_observations if variant != "Noise" else observations - base_observations
 
-    assert not np.array_equal(pattern(7), pattern(9))
+    # Computed twice on fresh envs, the same seed's pattern is the same: the difference below is the seed's
     np.testing.assert_array_equal(pattern(7), pattern(7))
+    assert not np.array_equal(pattern(7), pattern(9))
 
 
 def test_reset_observation_is_corrupted() -> None:

@@ -116,17 +116,17 @@ def _runner(case: dict[str, Any], backend: str, n_envs: int) -> PolicyRunner:
     return PolicyRunner(case["onnx"] if backend == "onnx" else load_program(case["program"]), n_envs=n_envs)
 
 
-def _compare_rollout(case: dict[str, Any], runner: PolicyRunner, env: VecEnv, n_steps: int = N_STEPS) -> int:
+def _compare_rollout(case: dict[str, Any], runner: PolicyRunner, env: VecEnv, n_steps: int = N_STEPS) -> np.ndarray:
     """
     Step ``env`` with ``model.predict`` and check the runner's actions and windows against it at every step.
 
-    :return: the number of episode starts after the first step
+    :return: which envs started an episode at each step after the first, shape (n_steps - 1, n_envs)
     """
     model, vec_normalize = case["model"], case["vec_normalize"]
     env.seed(3)
     obs = env.reset()
     state, episode_start = None, np.ones(env.num_envs, dtype=bool)
-    restarts = 0
+    restarts = []
     for step in range(n_steps):
         policy_obs = obs if vec_normalize is None else vec_normalize.normalize_obs(obs)
         action, state = model.predict(policy_obs, state=state, episode_start=episode_start, deterministic=True)
@@ -137,9 +137,10 @@ def _compare_rollout(case: dict[str, Any], runner: PolicyRunner, env: VecEnv, n_
         for name, ours, theirs in zip(("observations", "actions", "mask"), windows, state, strict=True):
             np.testing.assert_allclose(ours, theirs, rtol=0, atol=ATOL, err_msg=f"{name} at step {step}")
         obs, _, dones, _ = env.step(action)
-        restarts += int(dones.sum()) if step < n_steps - 1 else 0
+        if step < n_steps - 1:
+            restarts.append(dones)
         episode_start = dones
-    return restarts
+    return np.array(restarts, dtype=bool)
 
 
 @pytest.mark.parametrize("backend", ["onnx", "program"])
@@ -149,10 +150,11 @@ def test_exported_actions_match_predict(case_name: str, backend: str, n_envs: in
     case = request.getfixturevalue(case_name)
     env = _vec_env(case["env_id"], n_envs)
     restarts = _compare_rollout(case, _runner(case, backend, n_envs), env)
-    # Whole episodes, and (2 envs) one env starting an episode while the other goes on
-    assert restarts >= n_envs
+    # Every env starts a new episode within the rollout, and (2 envs on Pendulum, which only truncates) one does while
+    # the other goes on; an untrained hopper may fall at the same step in both envs
+    assert restarts.any(axis=0).all()
     if n_envs == 2 and case_name == "pendulum":
-        assert EPISODE_STEPS[0] + EPISODE_STEPS[1] < N_STEPS
+        assert (restarts.any(axis=1) & ~restarts.all(axis=1)).any()
 
 
 @pytest.mark.parametrize("algo", OTHER_ALGOS)
@@ -162,7 +164,7 @@ def test_other_algorithms(algo: type[BaseAlgorithm], tmp_path: Path) -> None:
     model.learn(100)
     case = _exported(model, "PendulumNoVel-v1", None, tmp_path)
     for backend in ("onnx", "program"):
-        assert _compare_rollout(case, _runner(case, backend, 2), _vec_env("PendulumNoVel-v1", 2)) >= 2
+        assert _compare_rollout(case, _runner(case, backend, 2), _vec_env("PendulumNoVel-v1", 2)).any(axis=0).all()
 
 
 @pytest.mark.parametrize(
@@ -188,7 +190,8 @@ def test_policy_settings(policy_kwargs: dict[str, Any]) -> None:
     )
     model.learn(40)
     case = dict(model=model, env_id="PendulumNoVel-v1", vec_normalize=None)
-    assert _compare_rollout(case, PolicyRunner(load_program_from(model), n_envs=2), _vec_env("PendulumNoVel-v1", 2)) >= 2
+    restarts = _compare_rollout(case, PolicyRunner(load_program_from(model), n_envs=2), _vec_env("PendulumNoVel-v1", 2))
+    assert restarts.any(axis=0).all()
 
 
 def test_single_env_without_batch_dimension(pendulum: dict[str, Any]) -> None:
@@ -392,7 +395,8 @@ def test_docs_page_example(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert namespace["state"] is not None and namespace["runner"].n_envs == 2
 
 
-def test_the_exported_models_scale_acts(hopper):
-    # The Hopper case exports a history input scale that divides (the rollout tests compare its actions to predict's)
+def test_the_hopper_case_has_a_dividing_scale(hopper):
+    # The rollout tests' precondition: the Hopper case's scale divides some dimension, so that the exported actions
+    # they compare with predict's go through a scale that acts
     scale = hopper["model"].policy.history_scale
     assert scale.fixed and scale.bound == 0.5 and bool((scale.scale() > 1.0).any())

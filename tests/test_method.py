@@ -232,19 +232,20 @@ def test_history_gain_sets_the_initial_scale(counting_env_fn):
 
 
 def test_warns_when_clustering_never_runs(counting_env_fn):
-    model = make_model(counting_env_fn, cluster_freq=10_000, cluster_sample_ratio=0.15, learning_starts=5_000)
-    with pytest.warns(UserWarning, match="before the first clustering at step 10000"):
-        model.learn(5_000)
-    model = make_model(counting_env_fn, cluster_freq=10_000, cluster_sample_ratio=0.0, learning_starts=5_000)
+    # learning_starts beyond the budget: the warning and the clustering dates need env steps only, no update
+    model = make_model(counting_env_fn, cluster_freq=200, cluster_sample_ratio=0.15, learning_starts=100)
+    with pytest.warns(UserWarning, match="before the first clustering at step 200"):
+        model.learn(100)
+    model = make_model(counting_env_fn, cluster_freq=200, cluster_sample_ratio=0.0, learning_starts=100)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model.learn(5_000)
+        model.learn(100)
     assert not [w for w in caught if "clustering" in str(w.message)]
     # Clustering within the budget: no warning either
-    model = make_model(counting_env_fn, cluster_freq=2_000, cluster_sample_ratio=0.15, learning_starts=5_000)
+    model = make_model(counting_env_fn, cluster_freq=40, cluster_sample_ratio=0.15, learning_starts=100)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model.learn(5_000)
+        model.learn(100)
     assert not [w for w in caught if "clustering" in str(w.message)] and model._n_clusterings == 2
 
 

@@ -264,7 +264,7 @@ class ImageObsEnv(gym.Env):
 def test_bad_inputs_raise_at_construction(make, kwargs, match):
     env = make()
     with pytest.raises(ValueError, match=match):
-        MVRL("MlpMultiViewPolicy", env if isinstance(env, str) else env, **kwargs)
+        MVRL("MlpMultiViewPolicy", env, **kwargs)
 
 
 def test_buffer_subclass_is_accepted():
@@ -295,8 +295,10 @@ def test_bad_episode_start_and_state_raise():
     for mask in ([[0, 0, 0.5], [0, 1, 1]], [[0, 1, 0], [0, 0, 1]]):
         with pytest.raises(ValueError, match="must hold 0.0 \\(padding\\) then 1.0"):
             model.predict(obs, state=(state[0], state[1], np.array(mask, dtype=np.float32)))
-    # What predict() returns is accepted, with a per-env episode_start
-    model.predict(obs, state=state, episode_start=np.array([True, False]))
+    # What predict() returns is accepted, with a per-env episode_start: env 0's window restarts, env 1's goes on
+    _, state = model.predict(obs, state=state)
+    _, state = model.predict(obs, state=state, episode_start=np.array([True, False]))
+    np.testing.assert_array_equal(state[2], [[0, 0, 1], [1, 1, 1]])
 
 
 def test_forward_and_predict_without_state_act_on_an_empty_history():

@@ -147,6 +147,7 @@ def test_save_load_is_exact(tmp_path, ent_coef):
     actual = loaded.predict(obs, state=loaded._history, deterministic=True)
     np.testing.assert_array_equal(expected[0], actual[0])
     loaded.learn(40, reset_num_timesteps=False)
+    assert loaded.num_timesteps == model.num_timesteps + 40
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -300,21 +301,24 @@ def test_every_views_ablation_builds_and_trains(algo, views):
 def test_history_learning_rate_reaches_the_history_groups():
     model = tiny(MVSAC, history_learning_rate=1e-5, learning_starts=20, seed=0)
     model.learn(22)
-    for optimizer in (model.actor.optimizer, model.critic.optimizer):
-        rates = {group.get("name"): group["lr"] for group in optimizer.param_groups}
-        assert rates.get("history", 1e-5) == 1e-5 and rates[None] == 3e-4
-    assert "history" in {group.get("name") for group in model.critic.optimizer.param_groups}
+    # The shared encoder is the critic's: the actor's optimizer holds its own layers only, the critic's the history group
+    assert [(group.get("name"), group["lr"]) for group in model.actor.optimizer.param_groups] == [(None, 3e-4)]
+    assert [(group.get("name"), group["lr"]) for group in model.critic.optimizer.param_groups] == [
+        (None, 3e-4),
+        ("history", 1e-5),
+    ]
 
 
 def test_policy_options_have_one_home(tmp_path):
     signature = inspect.signature(MultiViewBasePolicy.__init__).parameters
     fixed = {"self", "observation_space", "action_space", "lr_schedule", "optimizer_class", "optimizer_kwargs"}
     assert set(signature) - fixed - {"normalize_images"} == set(POLICY_OPTIONS)
-    # Every option other than its default survives save and load, for both algorithms' policies
-    changed = dict(
+    # Two sets of options, since some exclude others (symlog or unit scale, normalised or symlog targets, views without
+    # 'present' or future_trains_present=False): between them every option takes a value other than its default, and
+    # each must come back from save and load as it was passed
+    common = dict(
         net_arch=[8, 8],
         activation_fn=th.nn.Tanh,
-        views=VIEWS,
         history_hidden_size=6,
         history_chunk_size=2,
         history_grad_steps=3,
@@ -322,26 +326,34 @@ def test_policy_options_have_one_home(tmp_path):
         future_dim=7,
         future_action=True,
         future_features=False,
-        future_trains_present=False,
         history_gain=0.5,
-        history_symlog=False,
+        share_features_extractor=False,
+        n_critics=3,
+    )
+    unit_scale = dict(
+        common,
+        views=("history", "future"),
         history_unit_scale=True,
         history_scale_bound=1.5,
         history_scale_fixed=False,
         normalize_future=True,
-        future_symlog=False,
-        share_features_extractor=False,
-        n_critics=3,
     )
-    assert set(changed) | {"history_length"} == set(POLICY_OPTIONS)
-    for algo, policy_class in ((MVRL, MultiViewPolicy), (MVSAC, MultiViewSACPolicy)):
-        model = tiny(algo, policy_kwargs=changed)
-        assert isinstance(model.policy, policy_class)
-        model.save(tmp_path / algo.__name__)
-        loaded = algo.load(tmp_path / algo.__name__).policy
-        for name in POLICY_OPTIONS:
-            assert getattr(loaded, name) == getattr(model.policy, name), name
-        assert loaded.history_length == 4 and loaded.n_critics == 3
+    symlog = dict(common, history_symlog=True, history_unit_scale=False, future_symlog=True, future_trains_present=False)
+    option_sets = (unit_scale, symlog)
+    assert set().union(*option_sets) | {"history_length"} == set(POLICY_OPTIONS)
+    for name in set().union(*option_sets):
+        assert any(name in options and options[name] != signature[name].default for options in option_sets), name
+    for options in option_sets:
+        for algo, policy_class in ((MVRL, MultiViewPolicy), (MVSAC, MultiViewSACPolicy)):
+            model = tiny(algo, policy_kwargs=options)
+            assert isinstance(model.policy, policy_class)
+            model.save(tmp_path / algo.__name__)
+            loaded = algo.load(tmp_path / algo.__name__).policy
+            for name, value in options.items():
+                assert getattr(loaded, name) == value, name
+            for name in POLICY_OPTIONS:
+                assert getattr(loaded, name) == getattr(model.policy, name), name
+            assert loaded.history_length == 4
 
 
 def test_predict_is_stochastic_unless_deterministic():
@@ -389,4 +401,8 @@ def test_zoo_entry_builds_and_the_sampler_builds_mvsac(env_id, tmp_path):
     if env_id == "PendulumNoVel-v1":
         trial = optuna.create_study().ask()
         kwargs = HYPERPARAMS_SAMPLER["mvsac"](trial, 1, 1, {})
-        tiny(MVSAC, **{k: v for k, v in kwargs.items() if k not in ("history_length", "batch_size")})
+        sampled = MVSAC("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, device="cpu", **kwargs)
+        assert sampled.history_length == kwargs["history_length"] and sampled.batch_size == kwargs["batch_size"]
+        assert sampled.gamma == pytest.approx(trial.user_attrs["gamma"]) and sampled.tau == kwargs["tau"]
+        for name, value in kwargs["policy_kwargs"].items():
+            assert getattr(sampled.policy, name) == value, name

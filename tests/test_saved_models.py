@@ -67,14 +67,15 @@ def test_changes_apply_oldest_first(monkeypatch):
 
 
 @pytest.mark.parametrize("algo", [MVRL, MVSAC])
-def test_a_model_saved_with_the_running_unit_scale_keeps_it(algo, tmp_path):
+def test_a_model_saved_with_the_running_unit_scale_keeps_it(algo, counting_env_fn, tmp_path):
     # Before the defaults' version 1 a user who passed history_unit_scale=True alone got the running scale with a bound of
     # 1; such a file (written here as that code saved it: no version, only the option the user passed) must load with
-    # that scale, its statistics and its actions, not today's fixed scale with a bound of 2
+    # that scale, its statistics and its actions, not today's fixed scale with a bound of 2. CountingEnv's episode ids and
+    # steps are far above 1, so the two scales divide differently and the actions tell them apart
     running = {"history_unit_scale": True, "history_scale_bound": 1.0, "history_scale_fixed": False}
     model = algo(
         "MlpMultiViewPolicy",
-        "PendulumNoVel-v1",
+        counting_env_fn(),
         learning_starts=64,
         batch_size=32,
         buffer_size=1_000,
@@ -82,6 +83,7 @@ def test_a_model_saved_with_the_running_unit_scale_keeps_it(algo, tmp_path):
         seed=0,
         device="cpu",
     ).learn(100)
+    assert bool((model.policy.history_scale.scale() > 2.0).any())
     model.save(tmp_path / "new")
     data, params, _ = load_from_zip_file(tmp_path / "new", device="cpu")
     assert data["policy_defaults_version"] == defaults.POLICY_DEFAULTS_VERSION >= 1
@@ -93,18 +95,13 @@ def test_a_model_saved_with_the_running_unit_scale_keeps_it(algo, tmp_path):
     old = algo.load(tmp_path / "old", device="cpu")
     assert old.policy_defaults_version == 0
     scale = old.policy.history_scale
-    assert (
-        not scale.fixed
-        and scale.bound == 1.0
-        and (old.policy.history_scale_bound, old.policy.history_scale_fixed)
-        == (
-            1.0,
-            False,
-        )
-    )
+    assert (scale.bound, scale.fixed) == (old.policy.history_scale_bound, old.policy.history_scale_fixed) == (1.0, False)
     for name in ("mean", "var", "count"):
         assert th.equal(getattr(scale, name), getattr(model.policy.history_scale, name)), name
     np.testing.assert_array_equal(act(old), act(model))
+    # Today's bound on the same statistics acts otherwise
+    scale.bound = 2.0
+    assert not np.array_equal(act(old), act(model))
 
 
 @pytest.mark.parametrize("saved_before", ["the bound and the mode", "the unit scale"])
