@@ -131,6 +131,9 @@ class UnitScale(RunningMoments):
     replay buffer when training starts (the random-exploration phase of ``learning_starts``), and then kept: the
     inputs that the GRU learns on do not drift as the policy reaches new states.
 
+    The policy builds it with ``bound=2.0, fixed=True`` by default (``history_scale_bound``,
+    ``history_scale_fixed``); the defaults here are the running scale of earlier versions.
+
     :param dim: number of dimensions
     :param bound: the root mean square at and below which a dimension passes unchanged
     :param fixed: the statistics are fitted once (:meth:`fit`) instead of merged from every batch

@@ -56,7 +56,9 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         critic; can be a schedule; None: ``learning_rate``. A recurrent encoder often needs a smaller one than
         the MLP heads, or its fast-changing output destabilises them (RESeL, Luo et al. 2024)
     :param buffer_size: size of the replay buffer
-    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts; the
+        history input's fixed unit scale (the default) is fitted on them, at the first update (or, with fewer than
+        ``batch_size`` of them, at the first update whose buffer holds a batch)
     :param batch_size: Minibatch size for each gradient update
     :param tau: the soft update coefficient ("Polyak update", between 0 and 1)
     :param gamma: the discount factor
