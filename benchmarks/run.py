@@ -45,6 +45,7 @@ import yaml
 from results_io import commit, machine
 from stable_baselines3.common.save_util import load_from_zip_file
 
+from sb3_mvrl.common import defaults
 from sb3_mvrl.envs.registration import VARIANTS, base_env_id
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -518,8 +519,9 @@ def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) ->
 
 
 RUNNING = ".running"
-# Policy settings that did not exist when some runs were recorded, and what those runs had instead
-IMPLICIT_BEFORE: dict[str, Any] = {"history_unit_scale": False, "history_scale_bound": 1.0, "history_scale_fixed": False}
+# Policy settings that did not exist when some runs were recorded, and what those runs had instead: the values of
+# before the policy defaults were versioned, recorded once in sb3_mvrl.common.defaults
+IMPLICIT_BEFORE: dict[str, Any] = defaults.policy_defaults_before(0)
 
 
 def status(job: Job, results: Path) -> str:
