@@ -734,12 +734,17 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         key: named for key, named in groups.items() if key[0] == base_env_id(key[0]) and {"mvrl", "oracle"} <= set(named)
     }
     if no_regret:
-        lines += ["### No regret: MVRL on the fully observed originals", "", "TD3 (`oracle`) and MVRL on the same budget.", ""]
+        intro = "TD3 (`oracle`) and MVRL on the same budget, and MVSAC beside SAC where the suite runs them."
+        lines += ["### No regret: MVRL on the fully observed originals", "", intro, ""]
         for (env, steps), named in sorted(no_regret.items()):
             lines += [f"#### {env}, {steps:,} steps", "", *task_table(named, summary(named["oracle"])["final"]), ""]
         for steps in sorted({steps for _, steps in no_regret}):
             originals = [base_env_id(env) for env in PARTIAL_TASKS]
-            tasks = {env: dict(groups.get((env, steps), {})) for env in originals}
+            # The no-regret pairs alone: MVSAC and SAC run on one original only, and enter no aggregate across them
+            tasks = {
+                env: {name: runs for name, runs in groups.get((env, steps), {}).items() if name in ("mvrl", "oracle")}
+                for env in originals
+            }
             intro = f"MVRL against the oracle on {and_list(originals)}, each run's final return normalised the same way."
             lines += [f"#### Across the fully observed originals, {steps:,} steps", "", intro, ""]
             what = f"Fully observed originals, {steps // 1000:,}k steps"

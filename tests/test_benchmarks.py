@@ -437,6 +437,9 @@ def aggregate_results(results: Path, mvrl_seeds: int = 5) -> None:
     for seed in range(1, 4):
         # SAC has 3 seeds on one task only: left out of the aggregate, and in the sample-efficiency table
         fake_run(results, "sac", "HalfCheetahNoVel-v5", seed, [0.0, 0.0, 600.0, 0.0], steps=100_000)
+        # MVSAC beside SAC on HalfCheetah-v5 alone: in that task's table, out of the aggregate across the originals
+        fake_run(results, "mvsac", "HalfCheetah-v5", seed, [0.0, 0.0, 0.0, 850.0 + 50.0 * seed], steps=100_000)
+        fake_run(results, "sac", "HalfCheetah-v5", seed, [0.0, 0.0, 0.0, 1000.0], steps=100_000)
 
 
 def test_aggregate_scores_iqm_and_steps_to_share(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
@@ -530,6 +533,13 @@ def test_report_aggregates_with_plots_and_waits_for_five_seeds(tmp_path: Path, m
     assert "| mvrl | 5 | 0.90 [" in no_regret and "| oracle | 5 | 1.00 [" in no_regret
     # MVRL's curves there jump from 0 to their final at the last evaluation, which is above half the oracle's mean
     assert "| mvrl | 100,000 (5 of 5 seeds) | 100,000 (5 of 5 seeds) | 100,000 (5 of 5 seeds) |" in no_regret
+    # MVSAC and SAC: in HalfCheetah-v5's table, neither in the aggregate nor left out of it; MVSAC's goal waits for the
+    # seeds that MVRL has there
+    original = page.split("#### HalfCheetah-v5, 100,000 steps")[1].split("####")[0]
+    assert "| mvsac | 1, 2, 3 | 950.0 ± 50.0 |" in original and "| sac | 1, 2, 3 | 1000.0 ± 0.0 |" in original
+    aggregate = no_regret.split("### ")[0]
+    assert "mvsac" not in aggregate and "sac" not in aggregate
+    assert "| HalfCheetah-v5 | within 10% of sac | final / sac's | 0.95 (3 seeds) | waiting for mvsac's seeds 4, 5 |" in page
     # The tasks' own rliable rows, and what they leave out
     hopper = page.split("### HopperNoVel-v5")[1].split("###")[0]
     assert "| mvrl | 1600.0 [" in hopper and "Left out of rliable's rows" not in hopper
