@@ -28,6 +28,8 @@ ABLATION_REFERENCES = ("mvrl", "mvrl_clustering")
 # The mujoco suite's partially observed tasks, aggregated across, and with their fully observed originals, the no-regret
 # pairs
 PARTIAL_TASKS = ("HalfCheetahNoVel-v5", "HopperNoVel-v5", "Walker2dFlicker-v5")
+# The no-regret pair on each fully observed original, the one pair aggregated across them
+NO_REGRET_PAIR = ("mvrl", "oracle")
 # rliable's IQM and probability of improvement are computed from this many seeds or more, never fewer
 MIN_SEEDS = 5
 # Bootstrap replications of every interval on the page
@@ -731,7 +733,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         what = f"Partially observed tasks, {steps // 1000:,}k steps"
         lines += aggregate_section(tasks, *aggregate_images(docs, "partial", steps), what, STEPS_INTRO)
     no_regret = {
-        key: named for key, named in groups.items() if key[0] == base_env_id(key[0]) and {"mvrl", "oracle"} <= set(named)
+        key: named for key, named in groups.items() if key[0] == base_env_id(key[0]) and set(NO_REGRET_PAIR) <= set(named)
     }
     if no_regret:
         intro = "TD3 (`oracle`) and MVRL on the same budget, and MVSAC beside SAC where the suite runs them."
@@ -742,7 +744,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
             originals = [base_env_id(env) for env in PARTIAL_TASKS]
             # The no-regret pairs alone: MVSAC and SAC run on one original only, and enter no aggregate across them
             tasks = {
-                env: {name: runs for name, runs in groups.get((env, steps), {}).items() if name in ("mvrl", "oracle")}
+                env: {name: runs for name, runs in groups.get((env, steps), {}).items() if name in NO_REGRET_PAIR}
                 for env in originals
             }
             intro = f"MVRL against the oracle on {and_list(originals)}, each run's final return normalised the same way."
