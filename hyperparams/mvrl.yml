@@ -15,13 +15,12 @@ default: &mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300])"
 
 # === MuJoCo ===
-# The partially observed tasks are at the class defaults: the history GRU reads each observed dimension divided by
-# max(1, RMS / 2), the RMS fitted on the exploration steps (docs/design.md, "One input scaling for every task"); on
-# HalfCheetahNoVel-v5 and HopperNoVel-v5 that divides nothing. The fully observed originals (HalfCheetah-v5, Hopper-v5,
-# Walker2d-v5) keep the scale they were benchmarked with until their tuning runs say whether the default does as well:
-# each dimension divided by max(1, its running RMS), which took MVRL from 63% to 92% of TD3 on HalfCheetah-v5 (tuning
-# seeds 100 and 101); on Hopper-v5 the benchmark's no-regret runs (seeds 1 to 3) ended at 183% of TD3 with it, on
-# Walker2d-v5 at 536% (against a TD3 that has not learned to walk at 1e5 steps).
+# Every task is at the class defaults but two: the history GRU reads each observed dimension divided by max(1, RMS / 2),
+# the RMS fitted on the exploration steps (docs/design.md, "One input scaling for every task"); on HalfCheetahNoVel-v5
+# and HopperNoVel-v5 that divides nothing. Walker2d-v5 is at the defaults since its tuning runs (118% of TD3,
+# seeds 100 and 101). HalfCheetah-v5 keeps a per-task scale, each dimension divided by max(1, its running RMS): the
+# default reached 89.7% of TD3 there, short of the rule's 90%. Hopper-v5 keeps it until its tuning runs are in; the
+# benchmark's no-regret runs (seeds 1 to 3) ended at 183% of TD3 with it.
 HalfCheetah-v5:
   <<: *mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True, history_scale_bound=1.0, history_scale_fixed=False)"
@@ -62,7 +61,6 @@ HopperMissing-v5:
 
 Walker2d-v5:
   <<: *mujoco-defaults
-  policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True, history_scale_bound=1.0, history_scale_fixed=False)"
 
 Walker2dNoVel-v5:
   <<: *mujoco-defaults
