@@ -15,12 +15,11 @@ default: &mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300])"
 
 # === MuJoCo ===
-# Every task is at the class defaults but two: the history GRU reads each observed dimension divided by max(1, RMS / 2),
-# the RMS fitted on the exploration steps (docs/design.md, "One input scaling for every task"); on HalfCheetahNoVel-v5
-# and HopperNoVel-v5 that divides nothing. Walker2d-v5 is at the defaults since its tuning runs (118% of TD3,
-# seeds 100 and 101). HalfCheetah-v5 keeps a per-task scale, each dimension divided by max(1, its running RMS): the
-# default reached 89.7% of TD3 there, short of the rule's 90%. Hopper-v5 keeps it until its tuning runs are in; the
-# benchmark's no-regret runs (seeds 1 to 3) ended at 183% of TD3 with it.
+# Every task is at the class defaults but one: the history GRU reads each observed dimension divided by max(1, RMS / 2),
+# the RMS fitted on the exploration steps (docs/design.md, "One input scaling for every task"); on HalfCheetahNoVel-v5,
+# HopperNoVel-v5 and Hopper-v5 that divides nothing. Walker2d-v5 and Hopper-v5 are at the defaults since their tuning
+# runs (118% and 245% of TD3, seeds 100 and 101). HalfCheetah-v5 keeps a per-task scale, each dimension divided by
+# max(1, its running RMS): the default reached 89.7% of TD3 there, short of the rule's 90%.
 HalfCheetah-v5:
   <<: *mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True, history_scale_bound=1.0, history_scale_fixed=False)"
@@ -42,7 +41,6 @@ HalfCheetahMissing-v5:
 
 Hopper-v5:
   <<: *mujoco-defaults
-  policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True, history_scale_bound=1.0, history_scale_fixed=False)"
 
 HopperNoVel-v5:
   <<: *mujoco-defaults

@@ -2,8 +2,8 @@
 # mvrl.yml. The SAC settings are those of sac.yml (the RL Zoo's: SAC's defaults on MuJoCo, learning_starts 1e4;
 # on Pendulum the gamma, learning rate and MLP of sac.yml), with the multi-view policy and MVRL's defaults for
 # everything multi-view (history_length 15, clustering off, the history GRU's input at its default unit scale). As in
-# mvrl.yml, the history GRU of HalfCheetah-v5 and Hopper-v5 reads each observed dimension divided by max(1, its running
-# RMS), and cluster_freq = n_timesteps / 10 for when clustering
+# mvrl.yml, the history GRU of HalfCheetah-v5 reads each observed dimension divided by max(1, its running RMS), and
+# cluster_freq = n_timesteps / 10 for when clustering
 # is turned on (`--hyperparams cluster_sample_ratio:0.15`); MVSAC's default cluster_freq (1e5) follows it for the
 # 1e6-step entries.
 
@@ -35,7 +35,6 @@ HalfCheetahMissing-v5:
 
 Hopper-v5:
   <<: *mujoco-defaults
-  policy_kwargs: "dict(history_unit_scale=True, history_scale_bound=1.0, history_scale_fixed=False)"
 
 HopperNoVel-v5:
   <<: *mujoco-defaults

@@ -348,9 +348,8 @@ def test_mvrl_budget_matches_td3():
         if env_id != "PendulumNoVel-v1":
             assert td3[env_id]["policy_kwargs"] == "dict(net_arch=[400, 300])"
             # The same MLP; HalfCheetah-v5's history GRU keeps the running unit scale, where the default missed 90% of
-            # TD3 on the tuning seeds, and Hopper-v5's until its tuning runs are in (docs/design.md); every other task
-            # reads it at the default
-            per_task = env_id in ("HalfCheetah-v5", "Hopper-v5")
+            # TD3 on the tuning seeds (docs/design.md); every other task reads it at the default
+            per_task = env_id == "HalfCheetah-v5"
             running = ", history_unit_scale=True, history_scale_bound=1.0, history_scale_fixed=False"
             assert mvrl[env_id]["policy_kwargs"] == f"dict(net_arch=[400, 300]{running if per_task else ''})"
             assert (mvrl[env_id]["noise_type"], mvrl[env_id]["noise_std"]) == (
