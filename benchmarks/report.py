@@ -108,6 +108,30 @@ def hold_back(
     return kept, held
 
 
+def normalising_oracle(
+    env: str,
+    steps: int,
+    everything: dict[tuple[str, int], dict[str, list[Run]]],
+    groups: dict[tuple[str, int], dict[str, list[Run]]],
+    reference: str = "mvrl",
+) -> list[Run]:
+    """
+    The oracle's runs that a partially observed task is normalised by: those on its fully observed original, on the
+    seeds that ``reference`` has on the task itself. Not the original's own table: :func:`hold_back` cuts that one to
+    the seeds ``reference`` has on the original, which a rerun of the no-regret row alone can leave at fewer.
+
+    :param env: the partially observed task
+    :param steps: its budget
+    :param everything: every run, by task, then by name (:func:`by_task`)
+    :param groups: the same as the tables show them (:func:`hold_back`)
+    :param reference: the algorithm that every table compares with
+    :return: the oracle's runs, seeds sorted (all of them if ``reference`` has no run on the task)
+    """
+    seeds = {run.record["seed"] for run in groups.get((env, steps), {}).get(reference, [])}
+    oracle = everything.get((base_env_id(env), steps), {}).get("oracle", [])
+    return [run for run in oracle if not seeds or run.record["seed"] in seeds]
+
+
 def held_back_line(held: list[Run], reference: str = "mvrl") -> list[str]:
     """The runs that :func:`hold_back` left out, as one Markdown line (none when there are none)."""
     if not held:
@@ -309,7 +333,7 @@ def aggregate_scores(
 ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """
     rliable's score matrices across tasks: each run's final return divided by the mean final return of the oracle
-    on its task (over all the oracle's seeds there, as the tables' share of the oracle).
+    on its task (over the oracle's seeds that ``tasks`` holds, as the tables' share of the oracle).
 
     :param tasks: per task, its runs by algorithm, the oracle's (the normaliser) as ``oracle``
     :param min_seeds: the fewest seeds an algorithm needs on every task to enter
@@ -653,10 +677,10 @@ def provenance(runs: list[Run]) -> list[str]:
 # The explanation of the aggregates across tasks, on the page
 AGGREGATE_INTRO = [
     "The score of a run: its final return divided by the oracle's mean final return on the task (TD3 on its fully observed",
-    "original at the same budget, over all the oracle's seeds, as the share column above): 1 is the oracle's level,",
-    "which is TD3's at this budget and not the task's ceiling, so a score can be above 1. rliable's aggregates over",
-    "every run on every task: the IQM (the mean of the middle half of the scores), the mean, and the optimality gap",
-    "(the mean shortfall below 1, each score clipped at 1; lower is better), and P(MVRL > algorithm), the",
+    "original at the same budget, on the seeds that MVRL has on the task, as the share column above): 1 is the",
+    "oracle's level, which is TD3's at this budget and not the task's ceiling, so a score can be above 1. rliable's",
+    "aggregates over every run on every task: the IQM (the mean of the middle half of the scores), the mean, and the",
+    "optimality gap (the mean shortfall below 1, each score clipped at 1; lower is better), and P(MVRL > algorithm), the",
     "probability that a run of MVRL ends above a run of the other on the same task, averaged over the tasks; 95%",
     f"stratified-bootstrap intervals, {BOOTSTRAP_REPS} replications. An algorithm enters with {MIN_SEEDS} seeds or more",
     "on every task, on the seeds it has on all of them; with fewer it is left out, and there is no aggregate without",
@@ -715,17 +739,28 @@ def benchmarks_page(results: Path, docs: Path) -> str:
     ]
     if not main_runs:
         return "\n".join([*lines, "No suite has been run yet.", ""])
-    groups, held = hold_back(by_task(main_runs))
+    everything = by_task(main_runs)
+    groups, held = hold_back(everything)
+    # Each partially observed task's normaliser, which may hold oracle runs that its original's own table holds back
+    partial_keys = {key for key in groups if key[0] != base_env_id(key[0])} | {
+        (env, steps) for env, steps in by_task(ablation_runs)
+    }
+    oracles = {(env, steps): normalising_oracle(env, steps, everything, groups) for env, steps in partial_keys}
     shown = [run for named in groups.values() for runs in named.values() for run in runs]
+    # By identity: a Run's fields are arrays, which == compares element-wise
+    normalisers = {id(run): run for runs in oracles.values() for run in runs}
+    shown_ids = {id(run) for run in shown}
+    shown += [run for run_id, run in normalisers.items() if run_id not in shown_ids]
+    held = [run for run in held if id(run) not in normalisers]
     lines += [*provenance(shown + ablation_runs), "", *held_back_line(held), *([""] if held else [])]
     for (env, steps), named in sorted(groups.items()):
         if env == base_env_id(env):
             continue
-        oracle = groups.get((base_env_id(env), steps), {}).get("oracle", [])
+        oracle = oracles[(env, steps)]
         lines += task_section(f"### {env}, {steps:,} steps", env, named, oracle, docs / f"benchmarks_{env}.png")
     for steps in sorted({steps for env, steps in groups if env in PARTIAL_TASKS}):
         tasks = {
-            env: {**groups.get((env, steps), {}), "oracle": groups.get((base_env_id(env), steps), {}).get("oracle", [])}
+            env: {**groups.get((env, steps), {}), "oracle": normalising_oracle(env, steps, everything, groups)}
             for env in PARTIAL_TASKS
         }
         heading = f"### Across the partially observed tasks, {steps:,} steps"
@@ -762,7 +797,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         for (env, steps), named in sorted(by_task(ablation_runs).items()):
             suite_runs = groups.get((env, steps), {})
             references = {name: suite_runs[name] for name in ABLATION_REFERENCES if name in suite_runs}
-            oracle = groups.get((base_env_id(env), steps), {}).get("oracle", [])
+            oracle = oracles[(env, steps)]
             image = docs / f"benchmarks_ablation_{env}.png"
             heading, title = f"#### {env}, {steps:,} steps", f"{env}: ablations"
             lines += task_section(heading, title, {**references, **named}, oracle, image)

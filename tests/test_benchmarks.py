@@ -549,7 +549,8 @@ def test_report_aggregates_with_plots_and_waits_for_five_seeds(tmp_path: Path, m
     np.random.seed(1)
     assert report.benchmarks_page(results, docs) == page
 
-    # With 3 seeds of MVRL on every task there is no aggregate, and no 3-seed figure in its place, but the steps are there
+    # With 3 seeds of MVRL on every task there is no aggregate, and no 3-seed figure in its place, but the steps are there.
+    # The oracle normalises each task on MVRL's seeds there, 3 of its 5
     results, docs = tmp_path / "results3", tmp_path / "docs3"
     docs.mkdir()
     aggregate_results(results, mvrl_seeds=3)
@@ -557,7 +558,8 @@ def test_report_aggregates_with_plots_and_waits_for_five_seeds(tmp_path: Path, m
     partial = page.split("### Across the partially observed tasks, 100,000 steps")[1].split("### No regret")[0]
     assert "No aggregate yet: it waits for 5 seeds of mvrl and of the oracle (the normaliser) on every task." in partial
     assert (
-        "Left out, with fewer than 5 seeds on a task: mvrl and td3 (3 of 5 seeds on every task); sac (3 of 5 seeds" in partial
+        "Left out, with fewer than 5 seeds on a task: mvrl, td3 and oracle (3 of 5 seeds on every task); sac (3 of 5 seeds"
+        in partial
     )
     assert "IQM [95% CI]" not in partial and ".png)" not in partial
     assert "| mvrl | not reached (0 of 3 seeds) | 75,000 (3 of 3 seeds) | 50,000 (3 of 3 seeds) |" in partial
@@ -627,6 +629,46 @@ def test_tables_hold_back_the_seeds_that_mvrl_has_not_run(tmp_path: Path):
     )
     # Nothing held back, nothing said
     assert report.held_back_line([]) == []
+
+
+def test_a_partial_task_is_normalised_by_the_oracle_on_its_own_mvrl_seeds(tmp_path: Path):
+    import report
+
+    # MVRL on seeds 1 to 3 of the partially observed task and of its ablation, but only seed 1 of the original (a
+    # no-regret rerun under way): the original's table holds the oracle back to seed 1, the task's must not
+    results, docs = tmp_path / "results", tmp_path / "docs"
+    docs.mkdir()
+    for seed in range(1, 4):
+        fake_run(results, "mvrl", "Walker2dFlicker-v5", seed, [0.0, 300.0])
+        fake_run(results, "ablation/mvrl_no_future", "Walker2dFlicker-v5", seed, [0.0, 150.0], name="mvrl_no_future")
+        fake_run(results, "oracle", "Walker2d-v5", seed, [0.0, 1000.0 * seed])
+    fake_run(results, "oracle", "Walker2d-v5", 4, [0.0, 9000.0])
+    fake_run(results, "mvrl", "Walker2d-v5", 1, [0.0, 800.0])
+    everything = report.by_task(report.load_runs(results))
+    groups, held = report.hold_back(everything)
+    assert [run.record["seed"] for run in groups[("Walker2d-v5", 20_000)]["oracle"]] == [1]
+    oracle = report.normalising_oracle("Walker2dFlicker-v5", 20_000, everything, groups)
+    assert [run.record["seed"] for run in oracle] == [1, 2, 3]
+    # A task without MVRL is normalised by every oracle seed
+    assert len(report.normalising_oracle("Walker2dNoise-v5", 20_000, everything, groups)) == 4
+    page = report.benchmarks_page(results, docs)
+    task = page.split("### Walker2dFlicker-v5, 20,000 steps")[1].split("###")[0]
+    # The oracle's mean over seeds 1 to 3 is 2000: MVRL's share is 300 / 2000, not 300 / 1000
+    assert (
+        "| oracle | 1, 2, 3 | 2000.0 ± 1000.0 |" in task
+        and "| mvrl | 1, 2, 3 | 300.0 ± 0.0 | 150.0 ± 0.0 | 2.0 | 0.15 |" in task
+    )
+    ablation = page.split("## Ablations")[1]
+    assert "| mvrl_no_future | 1, 2, 3 | 150.0 ± 0.0 | 75.0 ± 0.0 | 2.0 | 0.07 |" in ablation
+    assert "| oracle | 1, 2, 3 | 2000.0 ± 1000.0 |" in ablation
+    # The no-regret table stays on MVRL's seed 1 there: 800 / 1000
+    original = page.split("#### Walker2d-v5, 20,000 steps")[1].split("###")[0]
+    assert "| mvrl | 1 | 800.0 | 400.0 | 2.0 | 0.80 |" in original and "| oracle | 1 | 1000.0 |" in original
+    # The steps to half the oracle's mean are on the same normaliser: 1000, which MVRL's 300 never reaches
+    partial = page.split("### Across the partially observed tasks")[1].split("### No regret")[0]
+    assert "| the return, 50% of the oracle's mean | no oracle run | no oracle run | 1000.0 |" in partial
+    # Seeds 2 and 3 of the oracle are in the task's table, so only seed 4 is held back
+    assert "Finished but held back until mvrl has their seeds: oracle on Walker2d-v5, seed 4." in page
 
 
 def test_mvsac_goals_are_judged_on_the_seeds_they_compare(tmp_path: Path):
