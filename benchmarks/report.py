@@ -116,9 +116,10 @@ def normalising_oracle(
     reference: str = "mvrl",
 ) -> list[Run]:
     """
-    The oracle's runs that a partially observed task is normalised by: those on its fully observed original, on the
-    seeds that ``reference`` has on the task itself. Not the original's own table: :func:`hold_back` cuts that one to
-    the seeds ``reference`` has on the original, which a rerun of the no-regret row alone can leave at fewer.
+    The oracle's runs that a partially observed task (or its ablation) is normalised by: those on its fully observed
+    original, on the seeds that ``reference`` has on the task itself in the suite. Not the original's own table:
+    :func:`hold_back` cuts that one to the seeds ``reference`` has on the original, which a rerun of the no-regret row
+    alone can leave at fewer.
 
     :param env: the partially observed task
     :param steps: its budget
@@ -133,7 +134,7 @@ def normalising_oracle(
 
 
 def held_back_line(held: list[Run], reference: str = "mvrl") -> list[str]:
-    """The runs that :func:`hold_back` left out, as one Markdown line (none when there are none)."""
+    """The runs that no table shows (:func:`hold_back` left them out), as one Markdown line (none when there are none)."""
     if not held:
         return []
     by_task_name: dict[tuple[str, str], list[int]] = defaultdict(list)
@@ -282,7 +283,8 @@ def task_section(heading: str, title: str, runs_by_name: dict[str, list[Run]], o
     :param heading: the Markdown heading, ``#`` included
     :param title: the plot's title and alternative text
     :param runs_by_name: its runs, the oracle's excluded
-    :param oracle: the oracle's runs on the fully observed original (none if it was not run)
+    :param oracle: the oracle's runs on the fully observed original, on the seeds that MVRL has on the task
+        (:func:`normalising_oracle`; none if it was not run)
     :param image: the PNG to write, beside the page
     :return: Markdown lines
     """
@@ -726,10 +728,11 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         "Every run is `python train.py --algo ALGO --env ENV --seed SEED` with `hyperparams/ALGO.yml`, launched by",
         "`python benchmarks/run.py SUITE`, and evaluated by the RL Zoo: deterministic, every 5k steps, 10 episodes on a",
         "separate env. `oracle` is TD3 on the fully observed original of the task; a share is a final mean divided",
-        "by the oracle's, each over its own seeds. A ± is the sample standard deviation across seeds (n - 1), none",
-        "for one seed. The mean of the last 5 evaluations counts those before learning starts too (at 30k steps, the",
-        "one at 10k). Each folder under `benchmarks/results/` holds a run's `evaluations.npz`, `config.yml` and",
-        "`run.json` (commit, machine, threads, wall time); `python benchmarks/report.py benchmarks` rebuilds this section.",
+        "by the oracle's, both on the seeds that mvrl has on the task. A ± is the sample standard deviation across",
+        "seeds (n - 1), none for one seed. The mean of the last 5 evaluations counts those before learning starts too",
+        "(at 30k steps, the one at 10k). Each folder under `benchmarks/results/` holds a run's `evaluations.npz`,",
+        "`config.yml` and `run.json` (commit, machine, threads, wall time); `python benchmarks/report.py benchmarks`",
+        "rebuilds this section.",
         "`mvrl` is MVRL with its defaults, which do not cluster; `mvrl_clustering` turns the paper's clustering on",
         "with the two settings it passes to `train.py`: `cluster_sample_ratio=0.15` and `cluster_freq` a tenth of",
         "the budget.",
@@ -741,11 +744,10 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         return "\n".join([*lines, "No suite has been run yet.", ""])
     everything = by_task(main_runs)
     groups, held = hold_back(everything)
-    # Each partially observed task's normaliser, which may hold oracle runs that its original's own table holds back
-    partial_keys = {key for key in groups if key[0] != base_env_id(key[0])} | {
-        (env, steps) for env, steps in by_task(ablation_runs)
-    }
-    oracles = {(env, steps): normalising_oracle(env, steps, everything, groups) for env, steps in partial_keys}
+    # The normaliser of each partially observed task and ablation task, which may hold oracle runs that the
+    # original's own table holds back
+    normalised = {key for key in groups if key[0] != base_env_id(key[0])} | set(by_task(ablation_runs))
+    oracles = {(env, steps): normalising_oracle(env, steps, everything, groups) for env, steps in normalised}
     shown = [run for named in groups.values() for runs in named.values() for run in runs]
     # By identity: a Run's fields are arrays, which == compares element-wise
     normalisers = {id(run): run for runs in oracles.values() for run in runs}
