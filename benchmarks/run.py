@@ -295,6 +295,8 @@ def tuning_jobs() -> list[Job]:
         "novelcheetah_vecnorm": (102, 103),
         "novelcheetah_vecnorm_fast_heads": (102, 103),
         "novelcheetah_unit_scale": (102, 103),
+        # HalfCheetah-v5's second look at the default against TD3
+        "cheetah_td3": (102, 103),
     }
     # The long runs first, so that two workers finish together
     jobs = [
@@ -333,7 +335,8 @@ def tuning_jobs() -> list[Job]:
     for env, prefix, seeds in (
         ("Walker2dFlicker-v5", "flickerwalker", (100, 101, 102)),
         ("Walker2d-v5", "walker", (100, 101)),
-        ("HalfCheetah-v5", "cheetah", (100, 101)),
+        # Seeds 102 and 103 for the second look (docs/design.md): 89.7% of TD3 on the first two
+        ("HalfCheetah-v5", "cheetah", (100, 101, 102, 103)),
     ):
         jobs += [Job("mvrl", env, seed, MUJOCO_STEPS, f"{prefix}_fixed_scale", fixed_scale, "tuning") for seed in seeds]
     jobs += [
