@@ -744,9 +744,12 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         return "\n".join([*lines, "No suite has been run yet.", ""])
     everything = by_task(main_runs)
     groups, held = hold_back(everything)
-    # The normaliser of each partially observed task and ablation task, which may hold oracle runs that the
-    # original's own table holds back
-    normalised = {key for key in groups if key[0] != base_env_id(key[0])} | set(by_task(ablation_runs))
+    ablation_groups = by_task(ablation_runs)
+    partial_steps = sorted({steps for env, steps in groups if env in PARTIAL_TASKS})
+    # The normaliser of each partially observed task (in its table or in the aggregate) and ablation task, which may
+    # hold oracle runs that the original's own table holds back
+    normalised = {key for key in groups if key[0] != base_env_id(key[0])} | set(ablation_groups)
+    normalised |= {(env, steps) for env in PARTIAL_TASKS for steps in partial_steps}
     oracles = {(env, steps): normalising_oracle(env, steps, everything, groups) for env, steps in normalised}
     shown = [run for named in groups.values() for runs in named.values() for run in runs]
     # By identity: a Run's fields are arrays, which == compares element-wise
@@ -760,11 +763,8 @@ def benchmarks_page(results: Path, docs: Path) -> str:
             continue
         oracle = oracles[(env, steps)]
         lines += task_section(f"### {env}, {steps:,} steps", env, named, oracle, docs / f"benchmarks_{env}.png")
-    for steps in sorted({steps for env, steps in groups if env in PARTIAL_TASKS}):
-        tasks = {
-            env: {**groups.get((env, steps), {}), "oracle": normalising_oracle(env, steps, everything, groups)}
-            for env in PARTIAL_TASKS
-        }
+    for steps in partial_steps:
+        tasks = {env: {**groups.get((env, steps), {}), "oracle": oracles[(env, steps)]} for env in PARTIAL_TASKS}
         heading = f"### Across the partially observed tasks, {steps:,} steps"
         lines += [heading, "", f"The three tasks together: {and_list(list(PARTIAL_TASKS))}.", *AGGREGATE_INTRO, ""]
         what = f"Partially observed tasks, {steps // 1000:,}k steps"
@@ -796,7 +796,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
     if ablation_runs:
         intro = "MVRL with each view off in turn and with clustering on, beside the default and the oracle."
         lines += ["### Ablations", "", intro, ""]
-        for (env, steps), named in sorted(by_task(ablation_runs).items()):
+        for (env, steps), named in sorted(ablation_groups.items()):
             suite_runs = groups.get((env, steps), {})
             references = {name: suite_runs[name] for name in ABLATION_REFERENCES if name in suite_runs}
             oracle = oracles[(env, steps)]
