@@ -84,7 +84,9 @@ def by_task(runs: list[Run]) -> dict[tuple[str, int], dict[str, list[Run]]]:
 
 
 def hold_back(
-    groups: dict[tuple[str, int], dict[str, list[Run]]], reference: str = "mvrl"
+    groups: dict[tuple[str, int], dict[str, list[Run]]],
+    reference: str = "mvrl",
+    seeds_from: dict[tuple[str, int], dict[str, list[Run]]] | None = None,
 ) -> tuple[dict[tuple[str, int], dict[str, list[Run]]], list[Run]]:
     """
     Each task's runs on the seeds that ``reference`` has there, so that no mean is over more seeds than the one it is
@@ -92,12 +94,15 @@ def hold_back(
 
     :param groups: runs by task, then by name (:func:`by_task`)
     :param reference: the algorithm that every table compares with
+    :param seeds_from: the runs whose ``reference`` seeds decide, by task, then by name (default: ``groups``); an
+        ablation's variants are held to the seeds of the suite's own MVRL run that its table shows beside them
     :return: the groups with only those seeds (tasks without a ``reference`` run as they are), and the runs held back
     """
+    seeds_from = groups if seeds_from is None else seeds_from
     kept: dict[tuple[str, int], dict[str, list[Run]]] = {}
     held: list[Run] = []
     for task, named in groups.items():
-        seeds = {run.record["seed"] for run in named.get(reference, [])}
+        seeds = {run.record["seed"] for run in seeds_from.get(task, {}).get(reference, [])}
         kept[task] = {}
         for name, runs in named.items():
             # A task without a reference run is shown as it is
@@ -744,7 +749,10 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         return "\n".join([*lines, "No suite has been run yet.", ""])
     everything = by_task(main_runs)
     groups, held = hold_back(everything)
-    ablation_groups = by_task(ablation_runs)
+    # An ablation's variants are compared with the suite's mvrl on the same task: held to its seeds too
+    ablation_groups, ablation_held = hold_back(by_task(ablation_runs), seeds_from=groups)
+    held += ablation_held
+    ablation_runs = [run for named in ablation_groups.values() for runs in named.values() for run in runs]
     partial_steps = sorted({steps for env, steps in groups if env in PARTIAL_TASKS})
     # The normaliser of each partially observed task (in its table or in the aggregate) and ablation task, which may
     # hold oracle runs that the original's own table holds back

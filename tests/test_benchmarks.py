@@ -606,6 +606,7 @@ def test_tables_hold_back_the_seeds_that_mvrl_has_not_run(tmp_path: Path):
         fake_run(results, "mvrl", "Hopper-v5", seed, [0.0, 900.0])
     for seed in range(1, 6):
         fake_run(results, "td3", "HopperNoVel-v5", seed, [0.0, 10.0 * seed])
+        fake_run(results, "ablation/mvrl_no_future", "HopperNoVel-v5", seed, [0.0, 50.0 * seed], name="mvrl_no_future")
     # Seeds 4 and 5 of the oracle, and a task without MVRL, whose runs stay as they are
     for seed in (4, 5):
         fake_run(results, "oracle", "Hopper-v5", seed, [0.0, 2000.0])
@@ -624,9 +625,12 @@ def test_tables_hold_back_the_seeds_that_mvrl_has_not_run(tmp_path: Path):
     # TD3's mean is over seeds 1 to 3 (10, 20, 30), and the oracle's too (1000): the share is MVRL's 100 / 1000
     assert "| td3 | 1, 2, 3 | 20.0 ± 10.0 |" in page and "| mvrl | 1, 2, 3 | 100.0 ± 0.0 | 50.0 ± 0.0 | 2.0 | 0.10 |" in page
     assert (
-        "Finished but held back until mvrl has their seeds: oracle on Hopper-v5, seeds 4, 5; td3 on HopperNoVel-v5, "
-        "seeds 4, 5." in page
+        "Finished but held back until mvrl has their seeds: oracle on Hopper-v5, seeds 4, 5; mvrl_no_future on "
+        "HopperNoVel-v5, seeds 4, 5; td3 on HopperNoVel-v5, seeds 4, 5." in page
     )
+    # The ablation's variant is held to the suite's mvrl seeds as well: its mean is over 50, 100 and 150
+    ablation = page.split("## Ablations")[1]
+    assert "| mvrl_no_future | 1, 2, 3 | 100.0 ± 50.0 |" in ablation and "| mvrl | 1, 2, 3 | 100.0 ± 0.0 |" in ablation
     # Nothing held back, nothing said
     assert report.held_back_line([]) == []
 
