@@ -752,7 +752,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
     # An ablation's variants are compared with the suite's mvrl on the same task: held to its seeds too
     ablation_groups, ablation_held = hold_back(by_task(ablation_runs), seeds_from=groups)
     held += ablation_held
-    ablation_runs = [run for named in ablation_groups.values() for runs in named.values() for run in runs]
+    ablation_shown = [run for named in ablation_groups.values() for runs in named.values() for run in runs]
     partial_steps = sorted({steps for env, steps in groups if env in PARTIAL_TASKS})
     # The normaliser of each partially observed task (in its table or in the aggregate) and ablation task, which may
     # hold oracle runs that the original's own table holds back
@@ -765,7 +765,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
     shown_ids = {id(run) for run in shown}
     shown += [run for run_id, run in normalisers.items() if run_id not in shown_ids]
     held = [run for run in held if id(run) not in normalisers]
-    lines += [*provenance(shown + ablation_runs), "", *held_back_line(held), *([""] if held else [])]
+    lines += [*provenance(shown + ablation_shown), "", *held_back_line(held), *([""] if held else [])]
     for (env, steps), named in sorted(groups.items()):
         if env == base_env_id(env):
             continue
@@ -801,7 +801,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
             lines += aggregate_section(tasks, *aggregate_images(docs, "no_regret", steps), what, steps_intro)
     if any("mvsac" in named for named in groups.values()):
         lines += mvsac_goals(groups)
-    if ablation_runs:
+    if ablation_shown:
         intro = "MVRL with each view off in turn and with clustering on, beside the default and the oracle."
         lines += ["### Ablations", "", intro, ""]
         for (env, steps), named in sorted(ablation_groups.items()):
