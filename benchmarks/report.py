@@ -295,7 +295,9 @@ def task_section(heading: str, title: str, runs_by_name: dict[str, list[Run]], o
     """
     table_runs = {**runs_by_name, **({"oracle": oracle} if oracle else {})}
     plot_task(title, table_runs, image)
-    rliable = [*iqm_rows(table_runs), *rliable_note(table_runs)]
+    rows, note = iqm_rows(table_runs), rliable_note(table_runs)
+    # A line right under a table would be read as one more row of it: a blank line between them
+    rliable = [*rows, *([""] if rows and note else []), *note]
     lines = [heading, "", *task_table(table_runs, summary(oracle)["final"] if oracle else None), ""]
     return [*lines, *rliable, *([""] if rliable else []), f"![{title}]({image.name})", ""]
 

@@ -545,6 +545,8 @@ def test_report_aggregates_with_plots_and_waits_for_five_seeds(tmp_path: Path, m
     assert "| mvrl | 1600.0 [" in hopper and "Left out of rliable's rows" not in hopper
     cheetah = page.split("### HalfCheetahNoVel-v5")[1].split("###")[0]
     assert "Left out of rliable's rows, with fewer than 5 seeds: sac (3 seeds)." in cheetah
+    # The note is a paragraph of its own, not one more row of the table above it
+    assert " |\n\nLeft out of rliable's rows" in cheetah
     # The same results files give the same page, whatever NumPy's global generator was at
     np.random.seed(1)
     assert report.benchmarks_page(results, docs) == page
