@@ -1,0 +1,14 @@
+!!python/object/apply:collections.OrderedDict
+- - - learning_starts
+    - 10000
+  - - n_timesteps
+    - 1000000.0
+  - - noise_std
+    - 0.1
+  - - noise_type
+    - normal
+  - - policy
+    - MlpMultiViewPolicy
+  - - policy_kwargs
+    - dict(net_arch=[400, 300], history_unit_scale=True, history_scale_bound=1.0,
+      history_scale_fixed=False)
