@@ -295,11 +295,21 @@ def task_section(heading: str, title: str, runs_by_name: dict[str, list[Run]], o
     """
     table_runs = {**runs_by_name, **({"oracle": oracle} if oracle else {})}
     plot_task(title, table_runs, image)
-    rows, note = iqm_rows(table_runs), rliable_note(table_runs)
+    lines = [heading, "", *task_table(table_runs, summary(oracle)["final"] if oracle else None), ""]
+    return [*lines, *rliable_lines(table_runs), f"![{title}]({image.name})", ""]
+
+
+def rliable_lines(runs_by_name: dict[str, list[Run]]) -> list[str]:
+    """
+    One task's rliable rows (:func:`iqm_rows`) and the note on what they leave out (:func:`rliable_note`).
+
+    :param runs_by_name: the runs of one task, the oracle's included
+    :return: Markdown lines, each block followed by a blank line (none when there is nothing to say)
+    """
+    rows, note = iqm_rows(runs_by_name), rliable_note(runs_by_name)
     # A line right under a table would be read as one more row of it: a blank line between them
     rliable = [*rows, *([""] if rows and note else []), *note]
-    lines = [heading, "", *task_table(table_runs, summary(oracle)["final"] if oracle else None), ""]
-    return [*lines, *rliable, *([""] if rliable else []), f"![{title}]({image.name})", ""]
+    return [*rliable, *([""] if rliable else [])]
 
 
 def and_list(names: list[str]) -> str:
@@ -786,7 +796,8 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         intro = "TD3 (`oracle`) and MVRL on the same budget, and MVSAC beside SAC where the suite runs them."
         lines += ["### No regret: MVRL on the fully observed originals", "", intro, ""]
         for (env, steps), named in sorted(no_regret.items()):
-            lines += [f"#### {env}, {steps:,} steps", "", *task_table(named, summary(named["oracle"])["final"]), ""]
+            table = task_table(named, summary(named["oracle"])["final"])
+            lines += [f"#### {env}, {steps:,} steps", "", *table, "", *rliable_lines(named)]
         for steps in sorted({steps for _, steps in no_regret}):
             originals = [base_env_id(env) for env in PARTIAL_TASKS]
             # The no-regret pairs alone: MVSAC and SAC run on one original only, and enter no aggregate across them

@@ -537,6 +537,14 @@ def test_report_aggregates_with_plots_and_waits_for_five_seeds(tmp_path: Path, m
     # seeds that MVRL has there
     original = page.split("#### HalfCheetah-v5, 100,000 steps")[1].split("####")[0]
     assert "| mvsac | 1, 2, 3 | 950.0 ± 50.0 |" in original and "| sac | 1, 2, 3 | 1000.0 ± 0.0 |" in original
+    # Each original's own rliable rows, as a partially observed task's: MVRL's runs all 900 against the oracle's 1000
+    assert "| mvrl | 900.0 [900.0, 900.0] |  |\n| oracle | 1000.0 [1000.0, 1000.0] | 0.00 [0.00, 0.00] |\n\n" in original
+    assert "Left out of rliable's rows, with fewer than 5 seeds: mvsac (3 seeds), sac (3 seeds)." in original
+    # On Hopper-v5 MVRL's 0.9 x (1500 ... 2500) against the oracle's 1500 ... 2500: above in 9 pairs of 25 and level in
+    # one (2250), which counts a half; the IQMs are the means of the middle three, 1800 and 2000
+    hopper_original = page.split("#### Hopper-v5, 100,000 steps")[1].split("####")[0]
+    assert "| mvrl | 1800.0 [" in hopper_original and "| oracle | 2000.0 [" in hopper_original
+    assert "| 0.38 [" in hopper_original and "Left out of rliable's rows" not in hopper_original
     aggregate = no_regret.split("### ")[0]
     assert "mvsac" not in aggregate and "sac" not in aggregate
     assert "| HalfCheetah-v5 | within 10% of sac | final / sac's | 0.95 (3 seeds) | waiting for mvsac's seeds 4, 5 |" in page
