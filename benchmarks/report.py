@@ -864,8 +864,14 @@ class Goal:
         return means[name] / max(means[other] for other in self.better_of) if self.better_of else means[name]
 
     def text_of(self, means: dict[str, float], name: str) -> str:
-        """The measure of ``name`` as the table gives it: a ratio to two decimals, a return to one."""
-        return f"{self.value(means, name):.{2 if self.better_of else 1}f}"
+        """
+        The measure of ``name`` as the table gives it: a ratio to two decimals, a return to one, and more where those
+        would round it onto the goal's minimum and hide which side of it the measure is (0.895 is not 0.90).
+        """
+        value, digits = self.value(means, name), 2 if self.better_of else 1
+        while float(f"{value:.{digits}f}") == self.minimum and value != self.minimum and digits < 6:
+            digits += 1
+        return f"{value:.{digits}f}"
 
     def met(self, means: dict[str, float], name: str) -> bool:
         """Whether ``name`` meets the goal."""

@@ -728,3 +728,18 @@ def test_mvsac_goals_are_judged_on_the_seeds_they_compare(tmp_path: Path):
     assert "| -148.0 (5 seeds) | yes |" in pendulum
     # The page carries the goals once an mvsac run exists
     assert "### MVSAC's goals" in report.benchmarks_page(results, tmp_path)
+
+
+def test_a_goal_measure_is_never_rounded_onto_its_minimum():
+    import report
+
+    ratio = report.Goal("HalfCheetah-v5", 100_000, "within 10% of sac", 0.9, better_of=("sac",))
+    # 0.895 would print as 0.90, the minimum that it misses: one more decimal says which side of it the measure is
+    assert ratio.text_of({"mvrl": 895.0, "sac": 1000.0}, "mvrl") == "0.895"
+    assert not ratio.met({"mvrl": 895.0, "sac": 1000.0}, "mvrl")
+    assert ratio.text_of({"mvrl": 904.0, "sac": 1000.0}, "mvrl") == "0.904"
+    # Away from the minimum, or on it exactly, two decimals as before
+    assert ratio.text_of({"mvrl": 870.0, "sac": 1000.0}, "mvrl") == "0.87"
+    assert ratio.text_of({"mvrl": 900.0, "sac": 1000.0}, "mvrl") == "0.90"
+    final = report.Goal("PendulumNoVel-v1", 30_000, "mean final of at least -150", -150.0)
+    assert final.text_of({"mvsac": -150.04}, "mvsac") == "-150.04" and final.text_of({"mvsac": -134.2}, "mvsac") == "-134.2"
