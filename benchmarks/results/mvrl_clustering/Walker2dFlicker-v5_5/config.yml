@@ -1,0 +1,17 @@
+!!python/object/apply:collections.OrderedDict
+- - - cluster_freq
+    - 10000
+  - - cluster_sample_ratio
+    - 0.15
+  - - learning_starts
+    - 10000
+  - - n_timesteps
+    - 1000000.0
+  - - noise_std
+    - 0.1
+  - - noise_type
+    - normal
+  - - policy
+    - MlpMultiViewPolicy
+  - - policy_kwargs
+    - dict(net_arch=[400, 300])
