@@ -35,7 +35,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -46,11 +46,18 @@ from results_io import commit, machine
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_mvrl.common import defaults
+from sb3_mvrl.common.checkpoints import HISTORY_INPUT_SCALE, latest_checkpoint
 from sb3_mvrl.envs.registration import VARIANTS, base_env_id
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).resolve().parent / "results"
 MUJOCO_STEPS = 100_000
+# The long suite: the budget users run, evaluated every 2e4 steps
+LONG_STEPS = 1_000_000
+LONG_EVAL_FREQ = 20_000
+# Steps between two resumable checkpoints of a job (a shorter job writes none)
+CHECKPOINT_FREQ = 50_000
+CHECKPOINT = "checkpoint"
 # The clustering schedule rule: cluster_freq = n_timesteps / 10, so that every run with clustering on clusters 10 times
 # (the paper: every 1e5 steps in 1e6)
 CLUSTERINGS_PER_RUN = 10
@@ -357,7 +364,38 @@ def tuning_jobs() -> list[Job]:
     ]
 
 
-SUITES = ("quick", "mujoco", "ablation", "full", "tuning", "smoke")
+SUITES = ("quick", "mujoco", "ablation", "full", "tuning", "long", "smoke")
+
+
+def long_jobs() -> list[Job]:
+    """
+    The ``long`` suite: the mujoco suite's protocol at 1e6 steps, MVRL at the class defaults, in the order of the
+    questions it answers (recovering the state, no regret on a state, against the frame stack, MVSAC), seed 1 of every
+    group before seed 2 of the first two.
+
+    :return: the jobs
+    """
+    # mvrl.yml's HalfCheetah-v5 entry sets its own input scale: the class defaults named, so that the run follows no
+    # later change of them either
+    class_defaults = {"policy_kwargs": {"history_unit_scale": True, "history_scale_bound": 2.0, "history_scale_fixed": True}}
+    groups = [
+        [("mvrl", "HalfCheetahNoVel-v5"), ("oracle", "HalfCheetahNoVel-v5")],
+        [("mvrl", "HopperNoVel-v5"), ("oracle", "HopperNoVel-v5")],
+        [("mvrl_defaults", "HalfCheetah-v5"), ("mvrl", "HalfCheetah-v5")],
+        [("td3_history", "HalfCheetahNoVel-v5")],
+        [("mvrl", "Walker2dFlicker-v5"), ("oracle", "Walker2dFlicker-v5")],
+        [("mvsac", "HalfCheetahNoVel-v5")],
+    ]
+    order = [(1, group) for group in groups] + [(2, group) for group in groups[:2]]
+    jobs = []
+    for seed, group in order:
+        for name, env in group:
+            if name == "mvrl_defaults":
+                job = Job("mvrl", env, seed, LONG_STEPS, name, class_defaults, "long")
+            else:
+                job = suite_job(name, env, seed, LONG_STEPS, "long")
+            jobs.append(replace(job, eval_freq=LONG_EVAL_FREQ))
+    return jobs
 
 
 def suite_jobs(suite: str) -> list[Job]:
@@ -386,6 +424,8 @@ def suite_jobs(suite: str) -> list[Job]:
         return ablation_jobs()
     if suite == "tuning":
         return tuning_jobs()
+    if suite == "long":
+        return long_jobs()
     if suite == "smoke":
         tiny = {"learning_starts": 100, "buffer_size": 1_000, "policy_kwargs": {"net_arch": [16]}}
         jobs = [Job(algo, "Pendulum-v1", 1, 400, hyperparams=tiny, suite="smoke", eval_freq=200) for algo in ("td3", "mvrl")]
@@ -466,20 +506,61 @@ class JobResult:
     files: dict[str, bytes]
 
 
-def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) -> JobResult:
+def checkpoint_folder(job: Job, checkpoints: Path) -> Path:
+    """
+    :param job: the job
+    :param checkpoints: the root of the checkpoint folders (the results root by default)
+    :return: the job's own checkpoint folder
+    """
+    return checkpoints / job.folder / CHECKPOINT
+
+
+def checkpointing(job: Job, checkpoint_freq: int) -> bool:
+    """
+    :param job: the job
+    :param checkpoint_freq: steps between two checkpoints (0: none)
+    :return: whether the job writes checkpoints (a job of at most ``checkpoint_freq`` steps has nothing to resume)
+    """
+    return 0 < checkpoint_freq < job.steps
+
+
+def run_job(
+    job: Job,
+    logs: Path,
+    threads: int = 1,
+    root: Path | None = None,
+    checkpoint_freq: int = 0,
+    checkpoints: Path | None = None,
+) -> JobResult:
     """
     Train one job through ``train.py``; on a Ray worker too, where nothing but the returned value comes back.
+
+    With checkpoints, a job resumes from the newest complete checkpoint in its checkpoint folder, if any
+    (``train.py --checkpoint-freq``): its evaluations then cover the whole run, and ``resumed_at`` lists the steps of
+    every resume.
 
     :param job: the job
     :param logs: the root of the RL Zoo log folders (models, replay buffers: not kept with the results)
     :param threads: torch threads
     :param root: the checkout to run (None: this one)
+    :param checkpoint_freq: steps between two checkpoints (0: none; see :func:`checkpointing`)
+    :param checkpoints: the root of the checkpoint folders, a path that this worker reaches (shared on a cluster)
     :return: the record and the results files
     """
     root = root or ROOT
     log_folder = logs / job.folder
-    # A job stopped half-way left a folder behind: start it again from scratch
+    # A job stopped half-way left a folder behind: its checkpoint, not this folder, is what it resumes from
     shutil.rmtree(log_folder, ignore_errors=True)
+    resumable = checkpointing(job, checkpoint_freq) and checkpoints is not None
+    checkpoint_arguments: list[str] = []
+    seconds_before = 0.0
+    if resumable:
+        assert checkpoints is not None
+        folder = checkpoint_folder(job, checkpoints)
+        checkpoint_arguments = ["--checkpoint-freq", str(checkpoint_freq), "--checkpoint-dir", str(folder)]
+        resumed_from = latest_checkpoint(folder)
+        if resumed_from is not None:
+            seconds_before = float(resumed_from.state()["seconds"])
     command = [
         sys.executable,
         str(root / "train.py"),
@@ -487,17 +568,27 @@ def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) ->
         *("--eval-freq", str(job.eval_freq), "--eval-episodes", "10", "--n-eval-envs", "1"),
         *("--num-threads", str(threads), "-f", str(log_folder), "--log-interval", "-1"),
         *hyperparams_arguments(job),
+        *checkpoint_arguments,
     ]
     start = time.monotonic()
     completed = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root)
     if completed.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{completed.stderr[-3000:]}")
-    seconds = time.monotonic() - start
+    seconds = seconds_before + time.monotonic() - start
     (run_folder,) = log_folder.glob(f"{job.algo}/{job.env}_*")
     files = {
         "evaluations.npz": (run_folder / "evaluations.npz").read_bytes(),
         "config.yml": (run_folder / job.env / "config.yml").read_bytes(),
     }
+    resumed_at: list[int] = []
+    if resumable:
+        assert checkpoints is not None
+        # Written when training ended: the whole run's resumes and input-scale records
+        final = latest_checkpoint(checkpoint_folder(job, checkpoints))
+        assert final is not None and final.step >= job.steps, f"{job.folder}: no final checkpoint"
+        resumed_at = final.resumed_at()
+        if (final.path / HISTORY_INPUT_SCALE).is_file():
+            files[HISTORY_INPUT_SCALE] = (final.path / HISTORY_INPUT_SCALE).read_bytes()
     returns = np.load(run_folder / "evaluations.npz")["results"].mean(axis=1)
     record = {
         "algo": job.algo,
@@ -509,6 +600,7 @@ def run_job(job: Job, logs: Path, threads: int = 1, root: Path | None = None) ->
         "final": float(returns[-1]),
         "last5": float(returns[-5:].mean()),
         "seconds": round(seconds, 1),
+        "resumed_at": resumed_at,
         "threads": threads,
         "commit": commit(root),
         "machine": machine(),
@@ -646,20 +738,51 @@ def report(result: JobResult) -> None:
     )
 
 
-def run_local(jobs: list[Job], results: Path, logs: Path, n_jobs: int, threads: int) -> int:
+def finish(result: JobResult, results: Path, checkpoints: Path) -> None:
+    """
+    Write a finished job's results, then drop its checkpoints (hundreds of MB for a 1e6-step replay buffer), which
+    only a stopped job needs.
+
+    :param result: the finished job
+    :param results: the results root
+    :param checkpoints: the root of the checkpoint folders
+    """
+    write_result(result, results)
+    folder = checkpoint_folder(result.job, checkpoints)
+    shutil.rmtree(folder, ignore_errors=True)
+    # And the folders above it that only held it (not the results folder, which holds the results)
+    with contextlib.suppress(OSError):
+        for parent in folder.parents:
+            if parent == checkpoints:
+                break
+            parent.rmdir()
+
+
+def run_local(
+    jobs: list[Job],
+    results: Path,
+    logs: Path,
+    n_jobs: int,
+    threads: int,
+    checkpoint_freq: int = 0,
+    checkpoints: Path | None = None,
+) -> int:
     """
     Run the jobs as subprocesses, ``n_jobs`` at a time, writing each result as it finishes.
 
+    :param checkpoint_freq: steps between two checkpoints of a job (0: none)
+    :param checkpoints: the root of the checkpoint folders (default: the results root)
     :return: the number of failed jobs
     """
+    checkpoints = checkpoints or results
 
     def run_one(job: Job) -> bool:
         try:
             if not claim(job, results):
                 print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
                 return True
-            result = run_job(job, logs, threads)
-            write_result(result, results)
+            result = run_job(job, logs, threads, checkpoint_freq=checkpoint_freq, checkpoints=checkpoints)
+            finish(result, results, checkpoints)
         except Exception as error:
             # Any failure of one job is reported and counted; the other jobs go on
             print(f"{job.folder}: {error!r}", flush=True)
@@ -673,17 +796,31 @@ def run_local(jobs: list[Job], results: Path, logs: Path, n_jobs: int, threads: 
         return list(pool.map(run_one, jobs)).count(False)
 
 
-def run_ray(jobs: list[Job], results: Path, logs: Path, threads: int, address: str | None, n_cpus: int) -> int:
+def run_ray(
+    jobs: list[Job],
+    results: Path,
+    logs: Path,
+    threads: int,
+    address: str | None,
+    n_cpus: int,
+    checkpoint_freq: int = 0,
+    checkpoints: Path | None = None,
+) -> int:
     """
     Run the jobs as Ray tasks of one CPU each, and write each result here as it comes back.
 
     On a cluster (``address``) the checkout travels to the workers as Ray's ``working_dir``; each node needs the
-    package's dependencies installed (``pip install -e ".[cluster]"``).
+    package's dependencies installed (``pip install -e ".[cluster]"``). A job's checkpoints must be where the worker
+    that resumes it finds them: on a cluster, pass ``checkpoints`` on a filesystem that every node mounts at the same
+    path.
 
     :param address: a Ray cluster's address, or None for a local Ray instance
     :param n_cpus: CPUs of the local Ray instance, so jobs at a time (unused on a cluster)
+    :param checkpoint_freq: steps between two checkpoints of a job (0: none)
+    :param checkpoints: the root of the checkpoint folders (default: the results root)
     :return: the number of failed jobs
     """
+    checkpoints = (checkpoints or results).resolve()
     import ray
 
     # Workers import this module (and results_io) from the benchmarks folder: here, or in the checkout Ray unpacks
@@ -707,7 +844,7 @@ def run_ray(jobs: list[Job], results: Path, logs: Path, threads: int, address: s
         # On a cluster, workers run the checkout that Ray unpacked in their working directory
         task = ray.remote(num_cpus=1)(run_job)
         root = None if address is None else Path(".")
-        pending = {task.remote(job, logs, threads, root): job for job in claimed}
+        pending = {task.remote(job, logs, threads, root, checkpoint_freq, checkpoints): job for job in claimed}
         failed = 0
         while pending:
             (done,), _ = ray.wait(list(pending), num_returns=1)
@@ -715,7 +852,7 @@ def run_ray(jobs: list[Job], results: Path, logs: Path, threads: int, address: s
             try:
                 result = ray.get(done)
                 result.record["commit"] = driver_commit
-                write_result(result, results)
+                finish(result, results, checkpoints)
             except Exception as error:
                 print(f"{job.folder}: {error!r}", flush=True)
                 failed += 1
@@ -749,7 +886,21 @@ def main() -> None:
     parser.add_argument("--address", default=None, help="address of a Ray cluster (ray backend; default: a local Ray)")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--logs", type=Path, default=ROOT / "logs" / "benchmarks")
+    parser.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        default=CHECKPOINT_FREQ,
+        help="steps between two resumable checkpoints of a job (0: none); a job of at most this many steps writes none",
+    )
+    parser.add_argument(
+        "--checkpoint-dir",
+        type=Path,
+        default=None,
+        help="root of the jobs' checkpoint folders, <dir>/<job>/checkpoint (default: the results folder; with the ray "
+        "backend on a cluster, a path that every node mounts)",
+    )
     args = parser.parse_args()
+    checkpoints = args.checkpoint_dir or args.results
     jobs = [
         job
         for job in suite_jobs(args.suite)
@@ -762,7 +913,11 @@ def main() -> None:
     todo = [job for job in jobs if statuses[job] in rerun]
     if args.dry_run:
         for job in jobs:
-            print(f"{statuses[job]}  {job.folder}  {job.steps} steps  {job.hyperparams or ''}")
+            state = statuses[job]
+            checkpoint = latest_checkpoint(checkpoint_folder(job, checkpoints)) if state != "done" else None
+            if checkpoint is not None:
+                state = f"{state} (checkpoint at step {checkpoint.step})"
+            print(f"{state}  {job.folder}  {job.steps} steps  {job.hyperparams or ''}")
         print(f"{list(statuses.values()).count('done')} of {len(jobs)} done")
         return
     differing = [job for job in jobs if statuses[job] == "differs" and job not in todo]
@@ -773,9 +928,11 @@ def main() -> None:
             flush=True,
         )
     if args.backend == "ray":
-        failed = run_ray(todo, args.results, args.logs, args.threads, args.address, args.jobs)
+        failed = run_ray(
+            todo, args.results, args.logs, args.threads, args.address, args.jobs, args.checkpoint_freq, checkpoints
+        )
     else:
-        failed = run_local(todo, args.results, args.logs, args.jobs, args.threads)
+        failed = run_local(todo, args.results, args.logs, args.jobs, args.threads, args.checkpoint_freq, checkpoints)
     if failed:
         sys.exit(f"{failed} of {len(todo)} jobs failed")
 

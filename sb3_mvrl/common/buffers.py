@@ -226,6 +226,19 @@ class MultiViewReplayBuffer(ReplayBuffer):
         observations = self.observations[: self.size()].reshape(self.size() * self.n_envs, -1)
         return self.to_torch(self._normalize_obs(observations, env).astype(np.float32, copy=False))
 
+    def newest_observations(self, n_transitions: int, env: VecNormalize | None = None) -> np.ndarray:
+        """
+        The observations of the newest stored transitions, normalised as the samples are.
+
+        :param n_transitions: how many, at most (across the envs)
+        :param env: the VecNormalize wrapper whose statistics normalise them, if any
+        :return: (n, obs_dim) float32, newest slot first
+        """
+        slots = min(-(-n_transitions // self.n_envs), self.size())
+        indices = (self.pos - 1 - np.arange(slots)) % self.buffer_size
+        observations = self.observations[indices].reshape(slots * self.n_envs, -1)[:n_transitions]
+        return self._normalize_obs(observations, env).astype(np.float32, copy=False)
+
     def set_labels(self, labels: np.ndarray) -> None:
         """
         Label every stored transition with its cluster.

@@ -34,7 +34,7 @@ from sb3_mvrl.common.checks import (
 from sb3_mvrl.common.clustering import MultiViewKMeans
 from sb3_mvrl.common.history import HistoryState, push_history, reset_history
 from sb3_mvrl.common.policies import MultiViewBasePolicy
-from sb3_mvrl.common.torch_layers import MultiViewCritic, check_spaces, future_loss
+from sb3_mvrl.common.torch_layers import MultiViewCritic, check_spaces, future_loss, symlog
 
 SelfMultiViewOffPolicyAlgorithm = TypeVar("SelfMultiViewOffPolicyAlgorithm", bound="MultiViewOffPolicyAlgorithm")
 
@@ -433,6 +433,30 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.logger.record("cluster/inertia", float(kmeans.inertia_))
         self.logger.record("cluster/seconds", time.perf_counter() - start)
         self.logger.record("cluster/n_clusterings", self._n_clusterings)
+
+    @th.no_grad()
+    def history_input_rms(self, n_transitions: int = 10_000) -> dict[str, Any] | None:
+        """
+        How the history GRU reads the newest observations: the root mean square per observed dimension, raw and as
+        the GRU reads it (through the unit scale, or symlog), and the scale's divisor. A scale fitted on the exploration
+        steps goes stale when the agent later reaches faster states: its scaled RMS then grows above the bound.
+
+        :param n_transitions: the newest transitions of the replay buffer to read
+        :return: ``transitions``, ``raw_rms``, ``divisor`` and ``scaled_rms`` (lists, one value per dimension), or None
+            without a history view or before the first transition
+        """
+        if "history" not in self.policy.views or self.replay_buffer is None or self.replay_buffer.size() == 0:
+            return None
+        observations = th.as_tensor(self.replay_buffer.newest_observations(n_transitions, self._vec_normalize_env))
+        history_scale = self.policy.history_scale
+        divisor = th.ones(observations.shape[1]) if history_scale is None else history_scale.scale().cpu()
+        scaled = symlog(observations) if self.policy.history_symlog else observations / divisor
+        return {
+            "transitions": int(observations.shape[0]),
+            "raw_rms": observations.square().mean(dim=0).sqrt().tolist(),
+            "divisor": divisor.tolist(),
+            "scaled_rms": scaled.square().mean(dim=0).sqrt().tolist(),
+        }
 
     def _optimizers(self) -> list[th.optim.Optimizer]:
         """

@@ -2,6 +2,7 @@
 
 import argparse
 import functools
+import importlib
 import re
 import runpy
 import sys
@@ -9,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from sb3_mvrl.zoo import resume
 from sb3_mvrl.zoo.registration import loading_for_inference, register
 
 PLOTS = ("all_plots", "plot_from_file", "plot_train")
@@ -32,11 +34,32 @@ The plot commands also take --save-figures DIR: every figure the script would sh
 
 
 def train() -> None:
-    """Run ``rl_zoo3.train`` on the command line arguments."""
+    """
+    Run ``rl_zoo3.train`` on the command line arguments; with ``--checkpoint-freq N --checkpoint-dir DIR`` the run
+    writes resumable checkpoints, and the same command run again resumes it (:mod:`sb3_mvrl.zoo.resume`).
+    """
     register()
-    from rl_zoo3.train import train as zoo_train
+    zoo_train = importlib.import_module("rl_zoo3.train")
 
-    zoo_train()
+    parser = argparse.ArgumentParser(add_help=False)
+    resume.add_arguments(parser)
+    ours, sys.argv[1:] = parser.parse_known_args(sys.argv[1:])
+    if ours.checkpoint_freq < 0:
+        raise SystemExit(f"--checkpoint-freq must be at least 0, got {ours.checkpoint_freq}.")
+    if ours.checkpoint_freq == 0:
+        zoo_train.train()
+        return
+    if ours.checkpoint_dir is None:
+        raise SystemExit("--checkpoint-freq needs --checkpoint-dir: the folder where the run's checkpoints go.")
+    manager = functools.partial(
+        resume.ResumableExperimentManager, checkpoint_freq=ours.checkpoint_freq, checkpoint_dir=ours.checkpoint_dir
+    )
+    original = zoo_train.ExperimentManager
+    zoo_train.ExperimentManager = manager  # type: ignore[misc]
+    try:
+        zoo_train.train()
+    finally:
+        zoo_train.ExperimentManager = original  # type: ignore[misc]
 
 
 def enjoy() -> None:

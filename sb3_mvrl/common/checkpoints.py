@@ -1,0 +1,376 @@
+"""
+Checkpoints that a run resumes from after a stop (a preempted machine, a crash, a SIGKILL).
+
+SB3's ``CheckpointCallback`` writes the model, the replay buffer and the VecNormalize statistics; this adds what a
+resume needs besides (the evaluations so far, the callbacks' counters, the random states, the steps at which the run
+resumed) and writes each checkpoint atomically: into a staging folder, then renamed, with a manifest of sizes and
+hashes that a reader checks, so that a process killed at any moment leaves the last complete checkpoint.
+
+    checkpoints = ResumableCheckpointCallback(50_000, "run/checkpoint", eval_callback=eval_callback)
+    checkpoint = latest_checkpoint("run/checkpoint")
+    if checkpoint is None:
+        model = MVRL("MlpMultiViewPolicy", env, seed=1)
+    else:
+        model = checkpoint.load(MVRL, env)
+        checkpoints.restore(checkpoint)
+    model.learn(1_000_000 - model.num_timesteps, callback=[eval_callback, checkpoints], reset_num_timesteps=False)
+"""
+
+import hashlib
+import json
+import os
+import pickle
+import random
+import shutil
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+PREFIX = "step_"
+STAGING = ".partial-"
+MANIFEST = "manifest.json"
+MODEL = "model.zip"
+REPLAY_BUFFER = "replay_buffer.pkl"
+VEC_NORMALIZE = "vecnormalize.pkl"
+STATE = "state.pkl"
+HISTORY_INPUT_SCALE = "history_input_scale.jsonl"
+# What the history input-scale records read: the newest transitions of the replay buffer
+HISTORY_INPUT_TRANSITIONS = 10_000
+_EVALUATIONS = ("evaluations_timesteps", "evaluations_results", "evaluations_length", "evaluations_successes")
+_EVAL_SCALARS = ("best_mean_reward", "last_mean_reward")
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as file:
+        for block in iter(lambda: file.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _fsync(path: Path) -> None:
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def random_states(model: BaseAlgorithm) -> dict[str, Any]:
+    """
+    :param model: the model whose action space's generator is read too (random exploration samples it)
+    :return: the generators a run draws from: Python's, NumPy's global one (SB3's action noise), torch's, the action
+        space's
+    """
+    states: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": th.get_rng_state(),
+        "action_space": model.action_space.np_random.bit_generator.state,
+    }
+    if th.cuda.is_available():
+        states["cuda"] = th.cuda.get_rng_state_all()
+    return states
+
+
+def set_random_states(model: BaseAlgorithm, states: dict[str, Any]) -> None:
+    """
+    Put back what :func:`random_states` read.
+
+    :param model: the model
+    :param states: the states
+    """
+    random.setstate(states["python"])
+    np.random.set_state(states["numpy"])
+    th.set_rng_state(states["torch"])
+    model.action_space.np_random.bit_generator.state = states["action_space"]
+    if "cuda" in states and th.cuda.is_available():
+        th.cuda.set_rng_state_all(states["cuda"])
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """
+    One complete checkpoint: a folder ``step_<N>`` whose files match its manifest.
+
+    :param path: the folder
+    :param step: the step it was written at (``model.num_timesteps``)
+    """
+
+    path: Path
+    step: int
+
+    @property
+    def model_path(self) -> Path:
+        """The saved model."""
+        return self.path / MODEL
+
+    @property
+    def replay_buffer_path(self) -> Path:
+        """The saved replay buffer (absent for an algorithm without one)."""
+        return self.path / REPLAY_BUFFER
+
+    @property
+    def vec_normalize_path(self) -> Path:
+        """The VecNormalize statistics (absent when the env was not normalised)."""
+        return self.path / VEC_NORMALIZE
+
+    def state(self) -> dict[str, Any]:
+        """
+        :return: what SB3's files leave out: ``step``, ``n_envs``, ``resumed_at``, ``seconds`` (the wall time of
+            training up to here, across the run's segments), ``evaluations`` (the evaluation callback's lists and best
+            reward) and ``random`` (:func:`random_states`)
+        """
+        with open(self.path / STATE, "rb") as file:
+            return pickle.load(file)
+
+    def history_input_scale(self) -> list[dict[str, Any]]:
+        """
+        :return: the history input-scale records of the run up to this checkpoint (empty for a model without a history
+            GRU), one per checkpoint
+        """
+        path = self.path / HISTORY_INPUT_SCALE
+        if not path.is_file():
+            return []
+        return [json.loads(line) for line in path.read_text().splitlines() if line]
+
+    def resumed_at(self) -> list[int]:
+        """
+        :return: the steps at which the run that wrote this checkpoint had resumed (empty: it never stopped)
+        """
+        return list(self.state()["resumed_at"])
+
+    def wrap_env(self, env: VecEnv) -> VecEnv:
+        """
+        :param env: the training env, as built for a fresh run but without ``VecNormalize``
+        :return: the env with the saved VecNormalize statistics, when the checkpoint has them
+        """
+        if self.vec_normalize_path.is_file():
+            return VecNormalize.load(str(self.vec_normalize_path), env)
+        return env
+
+    def load(self, algo_class: type[BaseAlgorithm], env: VecEnv, **kwargs: Any) -> BaseAlgorithm:
+        """
+        Load the model, its replay buffer and its VecNormalize statistics, then the random states, so that
+        ``learn(..., reset_num_timesteps=False)`` goes on from here.
+
+        :param algo_class: the algorithm (``MVRL``, ``TD3``, ...)
+        :param env: the training env without ``VecNormalize`` (the saved statistics wrap it)
+        :param kwargs: passed to ``algo_class.load``
+        :return: the model, at ``num_timesteps == self.step``
+        """
+        model = algo_class.load(self.model_path, env=self.wrap_env(env), **kwargs)
+        self.load_rest(model)
+        return model
+
+    def load_rest(self, model: BaseAlgorithm, replay_buffer: bool = True) -> None:
+        """
+        What :meth:`load` does after loading the model: the replay buffer (the episodes it was saved in the middle of
+        end there) and the random states (last, since loading reseeds).
+
+        :param model: the loaded model
+        :param replay_buffer: load the replay buffer too (False: the caller has loaded it)
+        """
+        if replay_buffer and self.replay_buffer_path.is_file():
+            model.load_replay_buffer(self.replay_buffer_path)  # type: ignore[attr-defined]
+        set_random_states(model, self.state()["random"])
+
+
+def _complete(path: Path) -> Checkpoint | None:
+    # A checkpoint counts only when its manifest is there and every file it lists has its size and hash
+    try:
+        manifest = json.loads((path / MANIFEST).read_text())
+        for name, expected in manifest["files"].items():
+            file = path / name
+            if file.stat().st_size != expected["bytes"] or _sha256(file) != expected["sha256"]:
+                return None
+        return Checkpoint(path, int(manifest["step"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _candidates(folder: Path) -> Iterator[Path]:
+    # Newest first, by the step in the name
+    paths = [path for path in folder.glob(f"{PREFIX}*") if path.is_dir() and path.name[len(PREFIX) :].isdigit()]
+    yield from sorted(paths, key=lambda path: int(path.name[len(PREFIX) :]), reverse=True)
+
+
+def latest_checkpoint(folder: str | Path) -> Checkpoint | None:
+    """
+    :param folder: a checkpoint folder, as given to :class:`ResumableCheckpointCallback`
+    :return: its newest complete checkpoint (a torn one, whose files do not match its manifest, is passed over), or
+        None when there is none
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    for path in _candidates(folder):
+        checkpoint = _complete(path)
+        if checkpoint is not None:
+            return checkpoint
+    return None
+
+
+class ResumableCheckpointCallback(CheckpointCallback):
+    """
+    SB3's ``CheckpointCallback`` with the replay buffer and the VecNormalize statistics, each checkpoint written
+    atomically into ``save_path/step_<N>`` with what a resume needs besides: the evaluations so far, the steps of the
+    earlier resumes, the random states and, for a model with a history GRU, one record per checkpoint of the RMS
+    of its scaled input over the newest transitions (``history_input_scale.jsonl``).
+
+    A checkpoint is also written when training ends at a step that has none. The ``keep`` newest complete ones are
+    kept, so that a torn newest one (a disk that lost its last write) still leaves one to resume from.
+
+    :param save_freq: calls of the callback between two checkpoints (``env.step()`` calls: steps / n_envs)
+    :param save_path: the checkpoint folder, one per run
+    :param eval_callback: the run's ``EvalCallback``, whose evaluations and counter are saved and restored
+    :param keep: complete checkpoints to keep
+    :param verbose: 1: print a line per checkpoint
+    """
+
+    def __init__(
+        self,
+        save_freq: int,
+        save_path: str | Path,
+        eval_callback: EvalCallback | None = None,
+        keep: int = 2,
+        verbose: int = 0,
+    ):
+        if save_freq < 1:
+            raise ValueError(f"save_freq must be at least 1, got {save_freq}: pass the calls between two checkpoints.")
+        if keep < 1:
+            raise ValueError(f"keep must be at least 1, got {keep}: a resume needs one complete checkpoint.")
+        super().__init__(save_freq, str(save_path), save_replay_buffer=True, save_vecnormalize=True, verbose=verbose)
+        self.eval_callback = eval_callback
+        self.keep = keep
+        self.resumed_at: list[int] = []
+        self.history_input_records: list[dict[str, Any]] = []
+        # Wall time of the earlier segments of the run, up to the checkpoint each resumed from
+        self.seconds_before = 0.0
+        self._started = time.monotonic()
+        self._staging: Path | None = None
+        self._last_saved_step = -1
+
+    def restore(self, checkpoint: Checkpoint) -> None:
+        """
+        Go on from ``checkpoint``: the evaluations so far, the step counters of this callback and of the evaluation
+        callback (so that both keep their schedule in steps), the earlier resumes and the input-scale records.
+
+        :param checkpoint: the checkpoint the model was loaded from
+        """
+        state = checkpoint.state()
+        self.resumed_at = [*state["resumed_at"], checkpoint.step]
+        self.history_input_records = checkpoint.history_input_scale()
+        self.seconds_before = float(state["seconds"])
+        calls = checkpoint.step // state["n_envs"]
+        self.n_calls = calls
+        self._last_saved_step = checkpoint.step
+        if self.eval_callback is not None:
+            for name, value in state["evaluations"].items():
+                setattr(self.eval_callback, name, value)
+            self.eval_callback.n_calls = calls
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        # A staging folder left by a killed process is never a checkpoint
+        for stale in Path(self.save_path).glob(f"{STAGING}*"):
+            shutil.rmtree(stale, ignore_errors=True)
+
+    def _checkpoint_path(self, checkpoint_type: str = "", extension: str = "") -> str:
+        assert self._staging is not None
+        names = {"": MODEL, "replay_buffer_": REPLAY_BUFFER, "vecnormalize_": VEC_NORMALIZE}
+        return str(self._staging / names[checkpoint_type])
+
+    def _on_training_start(self) -> None:
+        self._started = time.monotonic()
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            self.save()
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.num_timesteps != self._last_saved_step:
+            self.save()
+
+    def save(self) -> Checkpoint:
+        """
+        Write a checkpoint of the model now.
+
+        :return: the checkpoint
+        """
+        folder = Path(self.save_path)
+        folder.mkdir(parents=True, exist_ok=True)
+        step = self.num_timesteps
+        self._staging = folder / f"{STAGING}{PREFIX}{step}-{os.getpid()}"
+        shutil.rmtree(self._staging, ignore_errors=True)
+        self._staging.mkdir()
+        # SB3's writes, into the staging folder (the counter is a multiple of save_freq here, or 0 at the end)
+        n_calls, self.n_calls = self.n_calls, 0
+        try:
+            super()._on_step()
+        finally:
+            self.n_calls = n_calls
+        record = self._history_input_record()
+        if record is not None:
+            self.history_input_records.append(record)
+            lines = "".join(json.dumps(line) + "\n" for line in self.history_input_records)
+            (self._staging / HISTORY_INPUT_SCALE).write_text(lines)
+        state = {
+            "step": step,
+            "n_envs": self.model.n_envs,
+            "resumed_at": list(self.resumed_at),
+            "seconds": self.seconds_before + time.monotonic() - self._started,
+            "evaluations": self._evaluations(),
+            "random": random_states(self.model),
+        }
+        with open(self._staging / STATE, "wb") as file:
+            pickle.dump(state, file)
+        files = {path.name: path for path in self._staging.iterdir()}
+        for path in files.values():
+            _fsync(path)
+        manifest = {
+            "step": step,
+            "files": {name: {"bytes": path.stat().st_size, "sha256": _sha256(path)} for name, path in files.items()},
+        }
+        (self._staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
+        _fsync(self._staging / MANIFEST)
+        final = folder / f"{PREFIX}{step}"
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(self._staging, final)
+        _fsync(folder)
+        self._staging = None
+        self._last_saved_step = step
+        self._prune(folder)
+        if self.verbose >= 1:
+            print(f"Checkpoint at step {step}: {final}")
+        return Checkpoint(final, step)
+
+    def _prune(self, folder: Path) -> None:
+        complete = 0
+        for path in _candidates(folder):
+            if complete >= self.keep:
+                shutil.rmtree(path, ignore_errors=True)
+            elif _complete(path) is not None:
+                complete += 1
+
+    def _evaluations(self) -> dict[str, Any]:
+        if self.eval_callback is None:
+            return {}
+        names = _EVALUATIONS + _EVAL_SCALARS
+        return {name: getattr(self.eval_callback, name) for name in names if hasattr(self.eval_callback, name)}
+
+    def _history_input_record(self) -> dict[str, Any] | None:
+        measure = getattr(self.model, "history_input_rms", None)
+        if measure is None:
+            return None
+        record = measure(HISTORY_INPUT_TRANSITIONS)
+        return None if record is None else {"step": self.num_timesteps, **record}

@@ -1,0 +1,112 @@
+"""
+``train.py --checkpoint-freq N --checkpoint-dir DIR``: an RL Zoo run that writes resumable checkpoints and, run again
+with the same command, goes on from the newest complete one (:mod:`sb3_mvrl.common.checkpoints`).
+
+The RL Zoo's own continue-training path loads the model and its replay buffer (``-i``); this adds the VecNormalize
+statistics, the evaluations so far, the callbacks' counters and the random states, and trains to the run's
+``n_timesteps`` in all with ``learn(reset_num_timesteps=False)`` instead of ``n_timesteps`` more.
+"""
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from rl_zoo3.exp_manager import ExperimentManager
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+from sb3_mvrl.common.checkpoints import Checkpoint, ResumableCheckpointCallback, latest_checkpoint
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """
+    The checkpoint options of ``train.py``.
+
+    :param parser: the parser to add them to
+    """
+    parser.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        default=0,
+        help="steps between two resumable checkpoints (model, replay buffer, VecNormalize, evaluations, random states); "
+        "0: none. Running the same command again resumes from the newest complete one",
+    )
+    parser.add_argument(
+        "--checkpoint-dir",
+        type=Path,
+        default=None,
+        help="the run's checkpoint folder (required with --checkpoint-freq; on a cluster, a shared path)",
+    )
+
+
+class ResumableExperimentManager(ExperimentManager):
+    """
+    The RL Zoo's experiment manager with resumable checkpoints.
+
+    :param args: as ``ExperimentManager``
+    :param checkpoint_freq: steps between two checkpoints
+    :param checkpoint_dir: the run's checkpoint folder
+    :param kwargs: as ``ExperimentManager``
+    """
+
+    def __init__(self, *args: Any, checkpoint_freq: int, checkpoint_dir: Path, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        if self.optimize_hyperparameters:
+            raise ValueError("--checkpoint-freq resumes a training run; it does not apply to -optimize: leave it out.")
+        if self.trained_agent:
+            raise ValueError("--checkpoint-freq resumes from its own checkpoints: leave out --trained-agent (-i).")
+        self.checkpoint_freq = checkpoint_freq
+        self.checkpoint_dir = Path(checkpoint_dir)
+        self.checkpoint: Checkpoint | None = latest_checkpoint(self.checkpoint_dir)
+        self.checkpoint_callback: ResumableCheckpointCallback | None = None
+        if self.checkpoint is not None:
+            # The RL Zoo's continue-training path loads this model, and the replay buffer beside it
+            self.trained_agent = str(self.checkpoint.model_path)
+            self.continue_training = True
+            print(f"Resuming from {self.checkpoint.path} (step {self.checkpoint.step})")
+
+    def create_callbacks(self) -> None:
+        super().create_callbacks()
+        evaluations = [callback for callback in self.callbacks if isinstance(callback, EvalCallback)]
+        self.checkpoint_callback = ResumableCheckpointCallback(
+            max(self.checkpoint_freq // self.n_envs, 1),
+            self.checkpoint_dir,
+            eval_callback=evaluations[0] if evaluations else None,
+            verbose=self.verbose,
+        )
+        # Last, so that an evaluation at a checkpoint's step is in that checkpoint
+        self.callbacks.append(self.checkpoint_callback)
+
+    def _maybe_normalize(self, env: VecEnv, eval_env: bool) -> VecEnv:
+        if self.checkpoint is None or not self.checkpoint.vec_normalize_path.is_file():
+            return super()._maybe_normalize(env, eval_env)
+        env = VecNormalize.load(str(self.checkpoint.vec_normalize_path), env)
+        if eval_env:
+            # As the RL Zoo does for a loaded agent: the evaluation env reads the training env's statistics
+            env.training = False
+            env.norm_reward = False
+        return env
+
+    def setup_experiment(self) -> tuple[BaseAlgorithm, dict[str, Any]] | None:
+        result = super().setup_experiment()
+        if result is not None and self.checkpoint is not None:
+            assert self.checkpoint_callback is not None
+            # The RL Zoo has loaded the model and its replay buffer: the random states last, since loading reseeds
+            self.checkpoint.load_rest(result[0], replay_buffer=False)
+            self.checkpoint_callback.restore(self.checkpoint)
+        return result
+
+    def learn(self, model: BaseAlgorithm) -> None:
+        if self.checkpoint is None:
+            super().learn(model)
+            return
+        learn = model.learn
+
+        def resumed_learn(total_timesteps: int, **kwargs: Any) -> BaseAlgorithm:
+            # Back to the class's method before anything saves the model (a checkpoint pickles its attributes)
+            del model.learn
+            return learn(total_timesteps - model.num_timesteps, reset_num_timesteps=False, **kwargs)
+
+        model.learn = resumed_learn  # type: ignore[method-assign]
+        super().learn(model)

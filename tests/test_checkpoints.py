@@ -1,0 +1,267 @@
+"""Resumable checkpoints: atomic writes, torn ones passed over, resumes through the API, train.py and run.py."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_mvrl import MVRL
+from sb3_mvrl.common import checkpoints
+from sb3_mvrl.common.checkpoints import ResumableCheckpointCallback, latest_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCHMARKS = ROOT / "benchmarks"
+sys.path.insert(0, str(BENCHMARKS))
+import run  # noqa: E402
+
+TINY = {"learning_starts": 100, "buffer_size": 2_000, "policy_kwargs": {"net_arch": [16]}}
+
+
+def _model(env, seed: int = 1) -> MVRL:
+    return MVRL("MlpMultiViewPolicy", env, seed=seed, **TINY)
+
+
+def _env(normalize: bool = False):
+    env = make_vec_env("Pendulum-v1", n_envs=1, seed=1)
+    return VecNormalize(env, norm_reward=False) if normalize else env
+
+
+def test_a_checkpoint_holds_what_a_resume_needs(tmp_path: Path):
+    env = _env(normalize=True)
+    # The evaluation callback keeps its lists when it has a log path
+    eval_callback = EvalCallback(_env(normalize=True), eval_freq=100, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
+    folder = tmp_path / "checkpoint"
+    callback = ResumableCheckpointCallback(150, folder, eval_callback=eval_callback)
+    model = _model(env)
+    model.learn(300, callback=[eval_callback, callback])
+    checkpoint = latest_checkpoint(folder)
+    assert checkpoint is not None and checkpoint.step == 300
+    # The two newest complete ones are kept, nothing staged is left
+    assert sorted(path.name for path in folder.iterdir()) == ["step_150", "step_300"]
+    names = {path.name for path in checkpoint.path.iterdir()}
+    assert names == {
+        "model.zip",
+        "replay_buffer.pkl",
+        "vecnormalize.pkl",
+        "state.pkl",
+        "manifest.json",
+        "history_input_scale.jsonl",
+    }
+    state = checkpoint.state()
+    assert state["step"] == 300 and state["resumed_at"] == [] and state["n_envs"] == 1
+    assert state["evaluations"]["evaluations_timesteps"] == [100, 200, 300]
+    # One input-scale record per checkpoint, one RMS per observed dimension, the scaled one the raw over the divisor
+    records = checkpoint.history_input_scale()
+    assert [record["step"] for record in records] == [150, 300]
+    for record in records:
+        assert len(record["raw_rms"]) == len(record["divisor"]) == len(record["scaled_rms"]) == 3
+        np.testing.assert_allclose(np.array(record["raw_rms"]) / record["divisor"], record["scaled_rms"], rtol=1e-5)
+    # The record reads the newest transitions as the samples are, normalised by the statistics of then
+    loaded = checkpoint.load(MVRL, _env())
+    assert records[-1] == {"step": 300, **loaded.history_input_rms(10_000)} and records[-1]["transitions"] == 299
+    observations = loaded.replay_buffer.newest_observations(10_000, loaded.get_vec_normalize_env())
+    np.testing.assert_allclose(np.sqrt((observations**2).mean(axis=0)), records[-1]["raw_rms"], rtol=1e-5)
+    # The statistics saved are those of the checkpoint's step (VecNormalize updates in step(), before the callbacks)
+    assert np.array_equal(loaded.get_vec_normalize_env().obs_rms.mean, model.get_vec_normalize_env().obs_rms.mean)
+
+
+def test_a_torn_checkpoint_is_passed_over(tmp_path: Path):
+    callback = ResumableCheckpointCallback(100, tmp_path)
+    _model(_env()).learn(200, callback=callback)
+    newest = tmp_path / "step_200" / "replay_buffer.pkl"
+    # Half a file, as a machine that lost power mid-write would leave it
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])
+    assert latest_checkpoint(tmp_path).step == 100
+    # A checkpoint without its manifest (written last) is not one either
+    (tmp_path / "step_100" / "manifest.json").unlink()
+    assert latest_checkpoint(tmp_path) is None
+    # Nor a staging folder that a killed process left, which the next run clears
+    (tmp_path / ".partial-step_300-1").mkdir()
+    assert latest_checkpoint(tmp_path) is None
+    ResumableCheckpointCallback(100, tmp_path).init_callback(_model(_env()))
+    assert not (tmp_path / ".partial-step_300-1").exists()
+
+
+def test_resume_through_the_api_keeps_the_schedule_and_the_windows(tmp_path: Path):
+    def callbacks() -> tuple[EvalCallback, ResumableCheckpointCallback]:
+        eval_callback = EvalCallback(_env(), eval_freq=100, n_eval_episodes=1, log_path=str(tmp_path / "eval"), verbose=0)
+        return eval_callback, ResumableCheckpointCallback(250, tmp_path / "checkpoint", eval_callback=eval_callback)
+
+    eval_callback, callback = callbacks()
+    _model(_env()).learn(250, callback=[eval_callback, callback])
+    checkpoint = latest_checkpoint(tmp_path / "checkpoint")
+    assert checkpoint.step == 250
+    saved = checkpoint.state()
+    # The documented resume: a new process builds the same env and callbacks, loads, restores, learns the rest
+    eval_callback, callback = callbacks()
+    model = checkpoint.load(MVRL, _env())
+    callback.restore(checkpoint)
+    assert model.num_timesteps == 250
+    # The random states are back as they were at the checkpoint, after loading reseeded them
+    assert th.equal(th.get_rng_state(), saved["random"]["torch"])
+    assert np.array_equal(np.random.get_state()[1], saved["random"]["numpy"][1])
+    model.learn(500 - model.num_timesteps, callback=[eval_callback, callback], reset_num_timesteps=False)
+    assert model.num_timesteps == 500
+    # Every evaluation once, on the uninterrupted schedule (100, ..., 500), not restarted at the resume
+    assert eval_callback.evaluations_timesteps == [100, 200, 300, 400, 500]
+    final = latest_checkpoint(tmp_path / "checkpoint")
+    assert final.step == 500 and final.resumed_at() == [250]
+    # The windows: each stored transition of before the stop rebuilds exactly the window it had in the checkpoint, and
+    # the first one after the resume starts a new episode, reaching back into none of the steps the envs did not take
+    before = MVRL.load(checkpoint.model_path, buffer_size=2_000)
+    before.load_replay_buffer(checkpoint.replay_buffer_path, truncate_last_traj=False)
+    checkpoint_buffer = before.replay_buffer
+    stored = checkpoint_buffer.size()
+    assert stored == 249
+    inds = np.arange(stored)
+    zeros = np.zeros(stored, dtype=int)
+    old = checkpoint_buffer.get_samples(inds, zeros)
+    new = model.replay_buffer.get_samples(inds, zeros)
+    for name in ("history_observations", "history_actions", "history_mask", "observations", "actions"):
+        assert th.equal(getattr(old, name), getattr(new, name)), name
+    resumed = model.replay_buffer.get_samples(np.array([stored]), np.zeros(1, dtype=int))
+    assert model.replay_buffer.episode_steps[stored, 0] == 0
+    assert resumed.history_mask.sum() == 0 and resumed.history_observations.abs().sum() == 0
+    # And the next one's window holds that first step only
+    following = model.replay_buffer.get_samples(np.array([stored + 1]), np.zeros(1, dtype=int))
+    assert following.history_mask.sum() == 1
+
+
+def test_an_sb3_algorithm_resumes_too(tmp_path: Path):
+    # TD3, the oracle of the benchmark: no history, so no input-scale records
+    callback = ResumableCheckpointCallback(100, tmp_path)
+    TD3("MlpPolicy", _env(), learning_starts=50, buffer_size=1_000, seed=1, policy_kwargs={"net_arch": [16]}).learn(
+        200, callback=callback
+    )
+    checkpoint = latest_checkpoint(tmp_path)
+    assert checkpoint.history_input_scale() == []
+    model = checkpoint.load(TD3, _env())
+    assert model.num_timesteps == 200 and model.replay_buffer.size() == 199
+
+
+def test_the_callback_refuses_settings_that_cannot_resume(tmp_path: Path):
+    with pytest.raises(ValueError, match="save_freq"):
+        ResumableCheckpointCallback(0, tmp_path)
+    with pytest.raises(ValueError, match="keep"):
+        ResumableCheckpointCallback(10, tmp_path, keep=0)
+
+
+TRAIN = [
+    *("--algo", "mvrl", "--env", "Pendulum-v1", "--seed", "1", "-n", "600"),
+    *("--eval-freq", "100", "--eval-episodes", "1", "--n-eval-envs", "1", "--log-interval", "-1", "--num-threads", "1"),
+    *("--hyperparams", "learning_starts:100", "buffer_size:1000", "policy_kwargs:dict(net_arch=[16])", "normalize:True"),
+]
+
+
+def _train(tmp_path: Path, name: str, *extra: str) -> np.ndarray:
+    command = [sys.executable, str(ROOT / "train.py"), *TRAIN, "-f", str(tmp_path / name), *extra]
+    subprocess.run(command, check=True, capture_output=True, cwd=tmp_path)
+    (run_folder,) = sorted((tmp_path / name / "mvrl").glob("Pendulum-v1_*"))[-1:]
+    return np.load(run_folder / "evaluations.npz")["timesteps"]
+
+
+def test_train_py_resumes_with_vec_normalize(tmp_path: Path):
+    folder = tmp_path / "checkpoint"
+    uninterrupted = _train(tmp_path, "plain")
+    _train(tmp_path, "first", "--checkpoint-freq", "300", "--checkpoint-dir", str(folder))
+    # As if the run had stopped after its first checkpoint
+    shutil.rmtree(folder / "step_600")
+    assert latest_checkpoint(folder).step == 300
+    assert (latest_checkpoint(folder).vec_normalize_path).is_file()
+    resumed = _train(tmp_path, "second", "--checkpoint-freq", "300", "--checkpoint-dir", str(folder))
+    assert list(resumed) == list(uninterrupted) == [100, 200, 300, 400, 500, 600]
+    assert latest_checkpoint(folder).resumed_at() == [300]
+    with pytest.raises(subprocess.CalledProcessError) as error:
+        _train(tmp_path, "third", "--checkpoint-freq", "300")
+    assert b"--checkpoint-dir" in error.value.stderr
+
+
+def _wait_for(predicate, seconds: float = 120) -> None:
+    deadline = time.monotonic() + seconds
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def test_a_killed_job_resumes_from_its_last_checkpoint(tmp_path: Path):
+    job = run.Job("mvrl", "Pendulum-v1", 1, 1_200, hyperparams=TINY, suite="resume", eval_freq=200)
+    results, logs, folder = tmp_path / "results", tmp_path / "logs", run.checkpoint_folder(job, tmp_path / "results")
+    child = (
+        "import sys; sys.path.insert(0, sys.argv[1]); import run; from pathlib import Path; "
+        "job = run.Job('mvrl', 'Pendulum-v1', 1, 1200, hyperparams=dict(learning_starts=100, buffer_size=2000, "
+        "policy_kwargs=dict(net_arch=[16])), suite='resume', eval_freq=200); "
+        "run.run_job(job, Path(sys.argv[2]), checkpoint_freq=300, checkpoints=Path(sys.argv[3]))"
+    )
+    process = subprocess.Popen(
+        [sys.executable, "-c", child, str(BENCHMARKS), str(logs), str(results)], start_new_session=True, cwd=tmp_path
+    )
+    try:
+        _wait_for(lambda: latest_checkpoint(folder) is not None)
+    finally:
+        # SIGKILL to the whole group, train.py included: nothing gets to clean up
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    step = latest_checkpoint(folder).step
+    assert step < job.steps
+    # run.py lists it as checkpointed, then takes it over
+    output = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "run.py"), "smoke", "--dry-run", "--results", str(results)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "todo  smoke/td3/Pendulum-v1_1" in output
+    assert run.run_local([job], results, logs, n_jobs=1, threads=1, checkpoint_freq=300) == 0
+    record = json.loads((results / job.folder / "run.json").read_text())
+    assert record["resumed_at"] == [step]
+    evaluations = np.load(results / job.folder / "evaluations.npz")["timesteps"]
+    assert list(evaluations) == [200, 400, 600, 800, 1000, 1200]
+    scale = [json.loads(line) for line in (results / job.folder / checkpoints.HISTORY_INPUT_SCALE).read_text().splitlines()]
+    assert [line["step"] for line in scale] == [300, 600, 900, 1200]
+    # The finished job's checkpoints are gone; its results stay
+    assert not folder.exists() and (results / job.folder / "run.json").is_file()
+
+
+def test_dry_run_shows_the_checkpoint_step(tmp_path: Path):
+    job = run.suite_jobs("long")[0]
+    folder = run.checkpoint_folder(job, tmp_path)
+    ResumableCheckpointCallback(100, folder).init_callback(_model(_env()))
+    model = _model(_env())
+    model.learn(100, callback=ResumableCheckpointCallback(100, folder))
+    output = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "run.py"), "long", "--dry-run", "--results", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    lines = output.splitlines()
+    assert lines[0].startswith("todo (checkpoint at step 100)  long/mvrl/HalfCheetahNoVel-v5_1  1000000 steps")
+    assert "todo  long/oracle/HalfCheetah-v5_1" in output and lines[-1] == "0 of 14 done"
+
+
+def test_ray_backend_resumes_a_checkpointed_job(tmp_path: Path):
+    pytest.importorskip("ray")
+    job = run.Job("mvrl", "Pendulum-v1", 1, 600, hyperparams=TINY, suite="resume", eval_freq=200)
+    results = tmp_path / "results"
+    # A checkpoint at step 300, as a stopped worker would have left it on the shared filesystem
+    shared = tmp_path / "shared"
+    folder = run.checkpoint_folder(job, shared)
+    model = _model(make_vec_env("Pendulum-v1", n_envs=1, seed=1))
+    model.learn(300, callback=ResumableCheckpointCallback(300, folder))
+    failed = run.run_ray([job], results, tmp_path / "logs", 1, None, 1, checkpoint_freq=300, checkpoints=shared)
+    assert failed == 0
+    record = json.loads((results / job.folder / "run.json").read_text())
+    assert record["resumed_at"] == [300] and record["steps"] == 600
+    assert list(np.load(results / job.folder / "evaluations.npz")["timesteps"]) == [400, 600]
