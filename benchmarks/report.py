@@ -6,13 +6,18 @@ Rebuild the benchmark report from the results files of ``benchmarks/run.py`` alo
   the ``quick``, ``mujoco`` and ``ablation`` results (``results/<algo>/<env>_<seed>/`` and ``results/ablation/...``).
 - ``python benchmarks/report.py tuning``: the tuning table (``results/tuning/...``), written into
   ``docs/design.md`` between its ``tuning:begin`` and ``tuning:end`` markers.
+- ``python benchmarks/report.py long``: the ``long`` suite at 1e6 steps (``results/long/...``), written into
+  ``docs/benchmarks.md`` between its ``long:begin`` and ``long:end`` markers (``benchmarks/report_long.py``).
 """
 
 import argparse
+import hashlib
 import json
+import re
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,6 +41,8 @@ MIN_SEEDS = 5
 BOOTSTRAP_REPS = 2000
 # The share of the oracle's final return whose first crossing measures sample efficiency
 SHARE = 0.5
+# The pairs whose training throughput benchmarks/throughput.py measures side by side in one process: (ours, SB3's)
+SPEED_PAIRS = (("mvrl", "td3"), ("mvsac", "sac"))
 
 
 @dataclass
@@ -185,6 +192,48 @@ def mean_std(mean: float, std: float) -> str:
     return f"{mean:.1f}" if np.isnan(std) else f"{mean:.1f} ± {std:.1f}"
 
 
+def bootstrap_seed(*arrays: np.ndarray) -> int:
+    """
+    The seed of one row's bootstrap, drawn from the scores it reads: the same runs get the same interval in every
+    table of the page, whatever else a table holds and in whatever order its rows are computed.
+
+    :param arrays: the row's scores (one array, or the two of a probability of improvement)
+    :return: a seed for NumPy's legacy generators
+    """
+    digest = hashlib.sha256()
+    for array in arrays:
+        values = np.ascontiguousarray(array, dtype=np.float64)
+        digest.update(repr(values.shape).encode())
+        digest.update(values.tobytes())
+    return int.from_bytes(digest.digest()[:4], "little")
+
+
+def row_estimates(
+    rows: dict[str, np.ndarray] | dict[str, tuple[np.ndarray, np.ndarray]], func: Any
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """
+    rliable's point estimates and 95% stratified-bootstrap intervals, each row bootstrapped on its own, seeded from its
+    own scores (:func:`bootstrap_seed`).
+
+    :param rows: per row, its scores (runs x tasks), or the pair of score matrices of a probability of improvement
+    :param func: the metric, as ``rliable.library.get_interval_estimates`` takes it
+    :return: per row, the point estimates and the (2 x metrics) intervals
+    """
+    from rliable import library as rly
+
+    points, intervals = {}, {}
+    for name, scores in rows.items():
+        seed = bootstrap_seed(*(scores if isinstance(scores, tuple) else (scores,)))
+        # rliable's stratified bootstraps draw their indices from NumPy's global generator, not from random_state:
+        # seed both
+        np.random.seed(seed)
+        point, interval = rly.get_interval_estimates(
+            {name: scores}, func, reps=BOOTSTRAP_REPS, random_state=np.random.RandomState(seed)
+        )
+        points[name], intervals[name] = point[name], interval[name]
+    return points, intervals
+
+
 def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> list[str]:
     """
     rliable's interquartile mean of the final returns and MVRL's probability of improvement over each other
@@ -194,7 +243,6 @@ def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> lis
     :param reference: the algorithm whose probability of improvement is reported
     :return: Markdown table lines (none when ``reference`` has fewer than ``MIN_SEEDS`` seeds)
     """
-    from rliable import library as rly
     from rliable import metrics
 
     scores = {
@@ -202,17 +250,9 @@ def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> lis
     }
     if reference not in scores:
         return []
-    rng = np.random.RandomState(0)
-    # rliable's stratified bootstraps draw their indices from NumPy's global generator, not from random_state:
-    # seed it too, so that the same results files give the same page
-    np.random.seed(0)
-    iqm, iqm_ci = rly.get_interval_estimates(
-        scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS, random_state=rng
-    )
+    iqm, iqm_ci = row_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]))
     pairs = {f"{reference},{name}": (scores[reference], scores[name]) for name in scores if name != reference}
-    improvement, improvement_ci = rly.get_interval_estimates(
-        pairs, lambda x, y: np.array([metrics.probability_of_improvement(x, y)]), reps=BOOTSTRAP_REPS, random_state=rng
-    )
+    improvement, improvement_ci = row_estimates(pairs, lambda x, y: np.array([metrics.probability_of_improvement(x, y)]))
     lines = ["| algorithm | IQM of the final return [95% CI] | P(MVRL > algorithm) [95% CI] |", "|---|---|---|"]
     for name in sort_names(list(scores)):
         key = f"{reference},{name}"
@@ -225,13 +265,14 @@ def iqm_rows(runs_by_name: dict[str, list[Run]], reference: str = "mvrl") -> lis
     return lines
 
 
-def plot_task(title: str, runs_by_name: dict[str, list[Run]], path: Path) -> None:
+def plot_task(title: str, runs_by_name: dict[str, list[Run]], path: Path, reference: tuple[str, float] | None = None) -> None:
     """
     Learning curves: the mean evaluation return across seeds and a band of one std, one line per algorithm.
 
     :param title: the plot's title
     :param runs_by_name: its runs
     :param path: the PNG to write
+    :param reference: a labelled return drawn as a dashed horizontal line (a published figure), or None
     """
     import matplotlib
 
@@ -249,6 +290,8 @@ def plot_task(title: str, runs_by_name: dict[str, list[Run]], path: Path) -> Non
         std = returns.std(axis=0, ddof=1) if len(runs) > 1 else np.zeros_like(mean)
         (line,) = axis.plot(steps, mean, label=f"{name} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")
         axis.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    if reference is not None:
+        axis.axhline(reference[1], color="gray", linestyle="--", linewidth=1, label=reference[0])
     axis.set(title=title, xlabel="environment steps", ylabel="evaluation return")
     axis.legend(fontsize="small")
     axis.grid(alpha=0.3)
@@ -281,7 +324,14 @@ def task_table(runs_by_name: dict[str, list[Run]], oracle: float | None) -> list
     return lines
 
 
-def task_section(heading: str, title: str, runs_by_name: dict[str, list[Run]], oracle: list[Run], image: Path) -> list[str]:
+def task_section(
+    heading: str,
+    title: str,
+    runs_by_name: dict[str, list[Run]],
+    oracle: list[Run],
+    image: Path,
+    ratios: dict[tuple[str, str], list[float]] | None = None,
+) -> list[str]:
     """
     One task's table, rliable's rows (with 5 or more seeds) and learning-curve plot.
 
@@ -291,11 +341,13 @@ def task_section(heading: str, title: str, runs_by_name: dict[str, list[Run]], o
     :param oracle: the oracle's runs on the fully observed original, on the seeds that MVRL has on the task
         (:func:`normalising_oracle`; none if it was not run)
     :param image: the PNG to write, beside the page
+    :param ratios: the measured throughput ratios (:func:`throughput_ratios`), noted under the table that holds a pair
     :return: Markdown lines
     """
     table_runs = {**runs_by_name, **({"oracle": oracle} if oracle else {})}
     plot_task(title, table_runs, image)
     lines = [heading, "", *task_table(table_runs, summary(oracle)["final"] if oracle else None), ""]
+    lines += speed_note(list(table_runs), ratios or {})
     return [*lines, *rliable_lines(table_runs), f"![{title}]({image.name})", ""]
 
 
@@ -409,19 +461,13 @@ def aggregate_estimates(
     :return: per algorithm, per metric of ``AGGREGATE_METRICS``, (estimate, CI low, CI high); and per other algorithm,
         P(reference > algorithm) the same way
     """
-    from rliable import library as rly
     from rliable import metrics
 
     def aggregates(x: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x), metrics.aggregate_optimality_gap(x, 1.0)])
 
-    rng = np.random.RandomState(0)
-    # As in iqm_rows: the bootstraps draw from NumPy's global generator too
-    np.random.seed(0)
     names = sort_names(list(scores))
-    points, intervals = rly.get_interval_estimates(
-        {name: scores[name] for name in names}, aggregates, reps=BOOTSTRAP_REPS, random_state=rng
-    )
+    points, intervals = row_estimates({name: scores[name] for name in names}, aggregates)
     estimates = {
         name: {
             metric: (float(points[name][i]), float(intervals[name][0, i]), float(intervals[name][1, i]))
@@ -430,9 +476,7 @@ def aggregate_estimates(
         for name in names
     }
     pairs = {name: (scores[reference], scores[name]) for name in names if name != reference}
-    probability, probability_ci = rly.get_interval_estimates(
-        pairs, lambda x, y: np.array([metrics.probability_of_improvement(x, y)]), reps=BOOTSTRAP_REPS, random_state=rng
-    )
+    probability, probability_ci = row_estimates(pairs, lambda x, y: np.array([metrics.probability_of_improvement(x, y)]))
     improvement = {
         name: (float(probability[name][0]), float(probability_ci[name][0, 0]), float(probability_ci[name][1, 0]))
         for name in pairs
@@ -681,6 +725,83 @@ def aggregate_section(
     return [*lines, *steps_intro, "", *sample_efficiency_table(tasks), ""]
 
 
+def throughput_ratios(results: Path) -> dict[tuple[str, str], list[float]]:
+    """
+    The training throughput of each pair of ``SPEED_PAIRS``, ours over SB3's, as ``benchmarks/throughput.py`` measured
+    it side by side in one process: its runs at the default settings, 1 torch thread and 1 env, at a recorded commit.
+
+    :param results: the results root, whose ``throughput.jsonl`` holds the measurements (none: no ratios)
+    :return: per pair, the ratios of those runs, in the file's order (pairs without a run left out)
+    """
+    path = results / "throughput.jsonl"
+    ratios: dict[tuple[str, str], list[float]] = {}
+    if not path.exists():
+        return ratios
+    for line in path.read_text().splitlines():
+        record = json.loads(line)
+        # Runs with other settings, or before the code was a commit of its own ("before history_chunk_size"), measure
+        # something else
+        if record.get("mvrl_kwargs") or record["threads"] != 1 or record.get("n_envs", 1) != 1:
+            continue
+        if not re.fullmatch(r"[0-9a-f]{7,40}", str(record.get("code", ""))):
+            continue
+        for ours, theirs in SPEED_PAIRS:
+            ratio = record.get(f"throughput_ratio_{ours}_over_{theirs}")
+            if ratio is not None:
+                ratios.setdefault((ours, theirs), []).append(float(ratio))
+    return ratios
+
+
+def ratio_range(values: list[float]) -> str:
+    """``0.71 to 0.79``, or one figure when every run gave it."""
+    low, high = f"{min(values):.2f}", f"{max(values):.2f}"
+    return low if low == high else f"{low} to {high}"
+
+
+def speed_lines(ratios: dict[tuple[str, str], list[float]]) -> list[str]:
+    """
+    The measured throughput ratios, for the page's introduction.
+
+    :param ratios: :func:`throughput_ratios`
+    :return: Markdown lines (none without a measurement)
+    """
+    if not ratios:
+        return []
+    pairs = and_list(
+        [
+            f"{ours} at {ratio_range(values)} of {theirs}'s ({len(values)} run{'s' if len(values) > 1 else ''})"
+            for (ours, theirs), values in ratios.items()
+        ]
+    )
+    return [
+        "The speed of an algorithm against another is measured side by side in one process, in alternating chunks of",
+        "steps, so that the machine's load hits both alike (`python benchmarks/throughput.py --threads 1`, with `--sac`",
+        "for mvsac; HalfCheetah-v5, 1 torch thread, 1 env, the defaults of each run's commit;",
+        "`benchmarks/results/throughput.jsonl`):",
+        f"training throughput of {pairs}.",
+    ]
+
+
+def speed_note(names: list[str], ratios: dict[tuple[str, str], list[float]]) -> list[str]:
+    """
+    The measured throughput ratios of the pairs that a table holds, to read its wall times by.
+
+    :param names: the algorithms of the table
+    :param ratios: :func:`throughput_ratios`
+    :return: Markdown lines, a blank line after them (none when the table holds no measured pair)
+    """
+    held = [(pair, values) for pair, values in ratios.items() if set(pair) <= set(names)]
+    if not held:
+        return []
+    measured = and_list([f"{ours} at {ratio_range(values)} of {theirs}'s" for (ours, theirs), values in held])
+    return [
+        f"Training throughput, measured side by side in one process (the introduction): {measured}.",
+        "The s per 1k steps above are each run's own sitting's, beside other jobs: they compare no algorithm's cost with",
+        "another's.",
+        "",
+    ]
+
+
 def provenance(runs: list[Run]) -> list[str]:
     """The machines, threads, commits and dates of the runs, as one Markdown line each."""
     records = [run.record for run in runs]
@@ -754,9 +875,13 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         "with the two settings it passes to `train.py`: `cluster_sample_ratio=0.15` and `cluster_freq` a tenth of",
         "the budget.",
         "The wall time per 1k steps is each run's own, with the other jobs that `run.py --jobs` ran beside it on the",
-        "same machine: compare it within a table, not as a timing of one algorithm alone.",
-        "",
+        "same machine, on the day it ran: it is no timing of one algorithm alone, and algorithms whose runs ran in",
+        "other sittings are not compared by it.",
+        f"Every interval is a 95% stratified-bootstrap interval ({BOOTSTRAP_REPS} replications), each row's bootstrap",
+        "seeded from the runs it reads: the same runs get the same interval in every table.",
     ]
+    ratios = throughput_ratios(results)
+    lines += [*speed_lines(ratios), ""]
     if not main_runs:
         return "\n".join([*lines, "No suite has been run yet.", ""])
     everything = by_task(main_runs)
@@ -782,7 +907,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         if env == base_env_id(env):
             continue
         oracle = oracles[(env, steps)]
-        lines += task_section(f"### {env}, {steps:,} steps", env, named, oracle, docs / f"benchmarks_{env}.png")
+        lines += task_section(f"### {env}, {steps:,} steps", env, named, oracle, docs / f"benchmarks_{env}.png", ratios)
     for steps in partial_steps:
         tasks = {env: {**groups.get((env, steps), {}), "oracle": oracles[(env, steps)]} for env in PARTIAL_TASKS}
         heading = f"### Across the partially observed tasks, {steps:,} steps"
@@ -797,7 +922,7 @@ def benchmarks_page(results: Path, docs: Path) -> str:
         lines += ["### No regret: MVRL on the fully observed originals", "", intro, ""]
         for (env, steps), named in sorted(no_regret.items()):
             table = task_table(named, summary(named["oracle"])["final"])
-            lines += [f"#### {env}, {steps:,} steps", "", *table, "", *rliable_lines(named)]
+            lines += [f"#### {env}, {steps:,} steps", "", *table, "", *speed_note(list(named), ratios), *rliable_lines(named)]
         for steps in sorted({steps for _, steps in no_regret}):
             originals = [base_env_id(env) for env in PARTIAL_TASKS]
             # The no-regret pairs alone: MVSAC and SAC run on one original only, and enter no aggregate across them
@@ -1000,12 +1125,16 @@ def replace_between(path: Path, marker: str, content: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("report", choices=["benchmarks", "tuning"])
+    parser.add_argument("report", choices=["benchmarks", "tuning", "long"])
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--docs", type=Path, default=DOCS)
     args = parser.parse_args()
     if args.report == "tuning":
         replace_between(args.docs / "design.md", "tuning", tuning_table(args.results))
+    elif args.report == "long":
+        from report_long import long_section
+
+        replace_between(args.docs / "benchmarks.md", "long", long_section(args.results / "long", args.docs))
     else:
         replace_between(args.docs / "benchmarks.md", "report", benchmarks_page(args.results, args.docs))
 

@@ -357,10 +357,18 @@ def tuning_jobs() -> list[Job]:
         "pendulum_mvsac_shared": {"policy_kwargs": {"share_features_extractor": True, "history_unit_scale": False}},
         "pendulum_mvsac_own_encoder": {"policy_kwargs": {"share_features_extractor": False, "history_unit_scale": False}},
     }
-    return jobs + [
+    jobs += [
         Job("mvsac", "PendulumNoVel-v1", seed, 30_000, name, overrides, "tuning")
         for seed in (10, 11, 12)
         for name, overrides in ownership.items()
+    ]
+    # n-step returns (docs/design.md, "n-step returns"): the default's one-step target against n_steps=3, on 5 tuning
+    # seeds, at the class defaults (the fixed scale among them) named, so that the runs follow no later change of them
+    nstep = {n: {"n_steps": n, "policy_kwargs": FIXED_SCALE} for n in (1, 3)}
+    return jobs + [
+        Job("mvrl", "PendulumNoVel-v1", seed, 30_000, f"pendulum_nstep{n}", nstep[n], "tuning")
+        for seed in (10, 11, 12, 13, 14)
+        for n in (1, 3)
     ]
 
 

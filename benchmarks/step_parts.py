@@ -180,9 +180,17 @@ def multi_view_parts(model: MVRL | MVSAC, batch_size: int) -> dict[str, Callable
     def encoder() -> None:
         model.critic.features_extractor(*current).sum().backward()
 
-    def polyak() -> None:
-        with th.no_grad():
-            th._foreach_lerp_(model._target_parameters, model._online_parameters, model.tau)
+    def actor() -> None:
+        # The actor's part of each algorithm's _train_step (MVSAC's with the entropy coefficient's step)
+        actor_features = model._actor_features(data, features)
+        if isinstance(model, MVSAC):
+            actions, log_prob = model.actor.action_log_prob(actor_features)
+            log_prob = log_prob.reshape(-1, 1)
+            model._entropy_step(log_prob, losses)
+            actor_loss = model._actor_loss(features, actions, log_prob, *step_kwargs.values())
+        else:
+            actor_loss = model._actor_loss(features, actor_features)
+        model._actor_step(actor_features, actor_loss, future_targets, losses)
 
     def clear(function: Callable[..., Any]) -> Callable[[], Any]:
         # The loss lists would grow over thousands of calls
@@ -193,8 +201,8 @@ def multi_view_parts(model: MVRL | MVSAC, batch_size: int) -> dict[str, Callable
         "target": target,
         "encoder": encoder,
         "critic": clear(lambda: model._critic_step(data, target(), losses)),
-        "actor": clear(lambda: model._actor_step(data, features, future_targets, losses, **step_kwargs)),
-        "polyak": polyak,
+        "actor": clear(actor),
+        "polyak": model._polyak_update,
     }
 
 

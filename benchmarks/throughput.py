@@ -49,6 +49,11 @@ def main() -> None:
     parser.add_argument(
         "--mvrl-kwargs", type=json.loads, default={}, help="JSON, for MVRL and MVSAC, e.g. '{\"history_length\": 8}'"
     )
+    parser.add_argument(
+        "--finite-check",
+        action="store_true",
+        help="also MVRL with allow_non_finite=True (no check of each transition), and the check's own time per env step",
+    )
     parser.add_argument("--out", type=Path, default=None, help="append the result as a JSON line")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -74,6 +79,10 @@ def main() -> None:
     if args.sac:
         models["sac"] = SAC("MlpPolicy", env(), policy_kwargs=dict(net_arch=args.net_arch), **common)
         models["mvsac"] = MVSAC("MlpMultiViewPolicy", env(), policy_kwargs=policy_kwargs, **common, **mvrl_kwargs)
+    if args.finite_check:
+        models["mvrl_unchecked"] = MVRL(
+            "MlpMultiViewPolicy", env(), policy_kwargs=policy_kwargs, allow_non_finite=True, **common, **mvrl_kwargs
+        )
     for model in models.values():
         model.learn(common["learning_starts"] + 200)
     seconds: dict[str, list[float]] = {name: [] for name in models}
@@ -95,7 +104,20 @@ def main() -> None:
         "all_chunks": {name: [round(v, 2) for v in values] for name, values in seconds.items()},
         "bytes_per_transition": {name: buffer_bytes_per_transition(model) for name, model in models.items()},
     }
+    if args.finite_check:
+        # The check alone, on a transition of the env as the training loop passes it
+        model = models["mvrl"]
+        vec_env = model.get_env()
+        assert vec_env is not None
+        action = np.stack([model.action_space.sample() for _ in range(args.n_envs)])
+        new_obs, reward, _, infos = vec_env.step(action)
+        calls = 10_000
+        start = time.perf_counter()
+        for _ in range(calls):
+            model._check_finite_transition(model.policy.scale_action(action), new_obs, reward, infos)
+        result["finite_check_us_per_env_step"] = round((time.perf_counter() - start) * 1e6 / calls, 2)
     pairs = [("mvrl", "td3"), ("mvrl", "td3_foreach"), *([("mvsac", "sac")] if args.sac else [])]
+    pairs += [("mvrl", "mvrl_unchecked")] if args.finite_check else []
     for name, reference in pairs:
         ratio = result["s_per_1000_steps"][reference] / result["s_per_1000_steps"][name]
         result[f"throughput_ratio_{name}_over_{reference}"] = round(ratio, 3)

@@ -113,9 +113,10 @@ def test_tuning_variants_keep_their_settings_whatever_the_file_sets():
             continue
         arguments = run.hyperparams_arguments(job)
         policy_kwargs = ast.literal_eval(next(a for a in arguments if a.startswith("policy_kwargs:")).split(":", 1)[1])
-        assert policy_kwargs["history_unit_scale"] is job.name.endswith(("unit_scale", "fixed_scale")), job.name
+        # The n-step variants are at the class defaults, whose input is the fixed scale
+        fixed = job.name.endswith("fixed_scale") or job.name.startswith("pendulum_nstep")
+        assert policy_kwargs["history_unit_scale"] is (fixed or job.name.endswith("unit_scale")), job.name
         # The fixed scale names its bound and its mode; every other variant leaves them at the running unit scale's
-        fixed = job.name.endswith("fixed_scale")
         assert policy_kwargs.get("history_scale_fixed", False) is fixed, job.name
         assert policy_kwargs.get("history_scale_bound", 1.0) == (2.0 if fixed else 1.0), job.name
         if job.env == "HalfCheetah-v5" and job.seed == 100:
@@ -743,3 +744,73 @@ def test_a_goal_measure_is_never_rounded_onto_its_minimum():
     assert ratio.text_of({"mvrl": 900.0, "sac": 1000.0}, "mvrl") == "0.90"
     final = report.Goal("PendulumNoVel-v1", 30_000, "mean final of at least -150", -150.0)
     assert final.text_of({"mvsac": -150.04}, "mvsac") == "-150.04" and final.text_of({"mvsac": -134.2}, "mvsac") == "-134.2"
+
+
+def test_the_same_runs_get_the_same_interval_in_every_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    import report
+
+    monkeypatch.setattr(report, "BOOTSTRAP_REPS", 200)
+    results = tmp_path / "results"
+    for seed in range(1, 6):
+        # Spread-out finals, so that an interval is no point and a different draw moves it
+        fake_run(results, "oracle", "HalfCheetah-v5", seed, [0.0, 1000.0 + 317.0 * seed**2])
+        fake_run(results, "mvrl", "HalfCheetah-v5", seed, [0.0, 900.0 + 211.0 * seed])
+        fake_run(results, "td3", "HalfCheetah-v5", seed, [0.0, 100.0 * seed**3])
+        fake_run(results, "sac", "HalfCheetah-v5", seed, [0.0, 50.0 + 90.0 * (seed % 3)])
+    named = report.by_task(report.load_runs(results))[("HalfCheetah-v5", 20_000)]
+
+    def oracle_row(runs_by_name: dict) -> str:
+        return next(line for line in report.iqm_rows(runs_by_name) if line.startswith("| oracle |"))
+
+    # The oracle's row, beside one other algorithm or three, and computed after them or before them: a bootstrap that
+    # shared one generator across the rows gave the same runs different intervals in different tables
+    alone = oracle_row({"mvrl": named["mvrl"], "oracle": named["oracle"]})
+    crowded = oracle_row({"mvrl": named["mvrl"], "td3": named["td3"], "sac": named["sac"], "oracle": named["oracle"]})
+    assert alone == crowded
+    assert alone != "| oracle | " and "[" in alone and alone.split("[")[1].split(",")[0] != alone.split(", ")[1].split("]")[0]
+    # Other runs draw other resamples
+    assert report.bootstrap_seed(np.ones((5, 1))) != report.bootstrap_seed(np.ones((5, 1)) * 2)
+    assert report.bootstrap_seed(np.ones((5, 1))) == report.bootstrap_seed(np.ones((5, 1)))
+    # The aggregates too: an algorithm's row does not depend on which others the table holds
+    scores = {name: np.array([[run.returns[-1] / 1000.0] for run in runs]) for name, runs in named.items()}
+    few, _ = report.aggregate_estimates({name: scores[name] for name in ("mvrl", "oracle")})
+    many, _ = report.aggregate_estimates(scores)
+    assert few["oracle"] == many["oracle"] and few["mvrl"] == many["mvrl"]
+
+
+def test_the_measured_throughput_is_on_the_page_beside_the_wall_times(tmp_path: Path):
+    import report
+
+    results = tmp_path / "results"
+    results.mkdir()
+    common = {"env": "HalfCheetah-v5", "threads": 1, "n_envs": 1, "mvrl_kwargs": {}}
+    records = [
+        {**common, "code": "abc1234", "throughput_ratio_mvrl_over_td3": 0.711, "throughput_ratio_mvsac_over_sac": 0.833},
+        {**common, "code": "def5678", "throughput_ratio_mvrl_over_td3": 0.793, "throughput_ratio_mvsac_over_sac": 0.81},
+        # Not the default settings, 1 thread and 1 env at a commit: each left out
+        {**common, "code": "abc1234", "mvrl_kwargs": {"history_chunk_size": 1}, "throughput_ratio_mvrl_over_td3": 0.5},
+        {**common, "code": "abc1234", "threads": 2, "throughput_ratio_mvrl_over_td3": 0.6},
+        {**common, "code": "abc1234", "n_envs": 4, "throughput_ratio_mvrl_over_td3": 0.9},
+        {**common, "code": "before history_chunk_size", "throughput_ratio_mvrl_over_td3": 0.55},
+    ]
+    (results / "throughput.jsonl").write_text("".join(json.dumps(record) + "\n" for record in records))
+    ratios = report.throughput_ratios(results)
+    assert ratios == {("mvrl", "td3"): [0.711, 0.793], ("mvsac", "sac"): [0.833, 0.81]}
+    for seed in range(1, 3):
+        fake_run(results, "mvsac", "PendulumNoVel-v1", seed, [0.0, -150.0])
+        fake_run(results, "sac", "PendulumNoVel-v1", seed, [0.0, -1200.0])
+        fake_run(results, "mvrl", "PendulumNoVel-v1", seed, [0.0, -140.0])
+    page = report.benchmarks_page(results, tmp_path)
+    assert "training throughput of mvrl at 0.71 to 0.79 of td3's (2 runs) and mvsac at 0.81 to 0.83 of sac's (2 runs)." in page
+    pendulum = page.split("### PendulumNoVel-v1")[1]
+    # Under the table that holds mvsac and sac (and no td3): their measured ratio, not mvrl's
+    table_end = pendulum.index("\n\n", pendulum.index("| mvrl |"))
+    note = pendulum[table_end:].strip().splitlines()[0]
+    assert (
+        note.startswith("Training throughput, measured side by side in one process")
+        and "mvsac at 0.81 to 0.83 of sac's" in note
+    )
+    assert "td3" not in note
+    # Without measurements, no note
+    (results / "throughput.jsonl").unlink()
+    assert "measured side by side" not in report.benchmarks_page(results, tmp_path)

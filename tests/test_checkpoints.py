@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -265,3 +266,25 @@ def test_ray_backend_resumes_a_checkpointed_job(tmp_path: Path):
     record = json.loads((results / job.folder / "run.json").read_text())
     assert record["resumed_at"] == [300] and record["steps"] == 600
     assert list(np.load(results / job.folder / "evaluations.npz")["timesteps"]) == [400, 600]
+
+
+def test_the_documented_resume_example_runs_and_resumes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    text = (ROOT / "docs" / "resume.md").read_text()
+    block = text.split("<!-- resume-example:begin -->", 1)[1].split("<!-- resume-example:end -->", 1)[0]
+    (code,) = re.findall(r"^```python\n(.*?)^```", block, flags=re.MULTILINE | re.DOTALL)
+    # The same script with a small budget: 600 steps, a checkpoint every 300, an evaluation every 200
+    short = code.replace("TOTAL_STEPS = 20_000", "TOTAL_STEPS = 600").replace("eval_freq=2_000", "eval_freq=200")
+    short = short.replace("ResumableCheckpointCallback(5_000,", "ResumableCheckpointCallback(300,")
+    short = short.replace('MVRL("MlpMultiViewPolicy", env, seed=1)', 'MVRL("MlpMultiViewPolicy", env, seed=1, **TINY)')
+    assert short.count("600") == 1 and "**TINY" in short and "(300," in short and "eval_freq=200" in short
+    monkeypatch.chdir(tmp_path)
+    th.set_num_threads(1)
+    exec(compile(short, "docs/resume.md", "exec"), {"TINY": TINY, "__name__": "__resume__"})
+    assert latest_checkpoint("run/checkpoint").step == 600
+    # As if the first run had stopped after its checkpoint at step 300: the same script resumes from it
+    shutil.rmtree("run/checkpoint/step_600")
+    namespace = {"TINY": TINY, "__name__": "__resume__"}
+    exec(compile(short, "docs/resume.md", "exec"), namespace)
+    assert namespace["model"].num_timesteps == 600
+    assert namespace["eval_callback"].evaluations_timesteps == [200, 400, 600]
+    assert latest_checkpoint("run/checkpoint").resumed_at() == [300]

@@ -400,3 +400,42 @@ def test_the_hopper_case_has_a_dividing_scale(hopper):
     # they compare with predict's go through a scale that acts
     scale = hopper["model"].policy.history_scale
     assert scale.fixed and scale.bound == 0.5 and bool((scale.scale() > 1.0).any())
+
+
+@pytest.mark.parametrize("backend", ["onnx", "program"])
+def test_runner_and_predict_follow_one_rule_for_bad_input(pendulum: dict[str, Any], backend: str):
+    model, runner = pendulum["model"], _runner(pendulum, backend, 2)
+    obs = np.zeros((2, 3), dtype=np.float32)
+    _, state = model.predict(obs, episode_start=np.ones(2, dtype=bool))
+    runner.step(obs, episode_start=np.ones(2, dtype=bool))
+    # The same errors, with hints that are valid (no n_envs=0 for an empty episode_start)
+    for bad, match in (
+        (np.array([0.3, 1.0]), "booleans .or numbers that are exactly 0 or 1"),
+        (np.array(["False", "True"]), "booleans .or numbers that are exactly 0 or 1"),
+        (np.array([], dtype=bool), r"one entry per env, shape \(2,\), got shape \(0,\)"),
+    ):
+        for act in (
+            lambda bad=bad: model.predict(obs, state=state, episode_start=bad),
+            lambda bad=bad: runner.step(obs, episode_start=bad),
+        ):
+            with pytest.raises(ValueError, match=match) as error:
+                act()
+            assert "n_envs=0" not in str(error.value)
+    # A non-finite observation is an error at both, naming the env and the dimensions; the runner's windows are kept
+    windows = runner.windows
+    for value in (np.nan, np.inf, -np.inf):
+        bad_obs = obs.copy()
+        bad_obs[1, 2] = value
+        for act in (lambda bad=bad_obs: model.predict(bad, state=state), lambda bad=bad_obs: runner.step(bad)):
+            with pytest.raises(ValueError, match=r"non-finite observation .*env 1, dimensions \[2\]"):
+                act()
+    assert all(np.array_equal(a, b) for a, b in zip(runner.windows, windows, strict=True))
+
+
+def test_the_runner_opt_out_lets_nan_in_and_a_start_clears_it(pendulum: dict[str, Any]):
+    runner = PolicyRunner(load_program(pendulum["program"]), allow_non_finite=True)
+    obs = np.array([0.1, 0.2, 0.0], dtype=np.float32)
+    fresh = runner.step(obs, episode_start=np.array([True]))
+    runner.step(np.array([np.nan, 0.2, 0.0], dtype=np.float32))
+    assert np.isnan(runner.windows.observations).any()
+    np.testing.assert_array_equal(runner.step(obs, episode_start=np.array([True])), fresh)

@@ -452,7 +452,9 @@ def test_actor_step_updates_the_actor_as_a_full_backward_would_and_leaves_the_cr
         model.actor.optimizer.load_state_dict(saved[1])
         for parameter, grad in zip(model.critic.parameters(), critic_grads, strict=True):
             parameter.grad = None if grad is None else grad.clone()
-        model._actor_step(data, features, future_targets, losses)
+        # As MVRL's _train_step takes it
+        actor_features = model._actor_features(data, features)
+        model._actor_step(actor_features, model._actor_loss(features, actor_features), future_targets, losses)
         actor = [p.detach().clone() for p in model.actor.parameters()]
         return actor, [None if p.grad is None else p.grad.clone() for p in model.critic.parameters()]
 

@@ -12,6 +12,7 @@ import torch as th
 import yaml
 from conftest import TINY_POLICY
 from gymnasium import spaces
+from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -183,13 +184,21 @@ def test_actor_loss_leaves_the_shared_encoder_without_gradient(algo, share):
     model.learn(40)
     data = model.replay_buffer.sample(16)
     losses = {name: [] for name in model._loss_names}
-    extra = {"ent_coef": th.exp(model.log_ent_coef.detach())} if algo is MVSAC else {}
+    extra = (th.exp(model.log_ent_coef.detach()),) if algo is MVSAC else ()
+
+    def actor_loss(critic_features: th.Tensor, actor_features: th.Tensor) -> th.Tensor:
+        # As each algorithm's _train_step computes it (MVSAC's on a sample of the actor's actions)
+        if algo is MVRL:
+            return model._actor_loss(critic_features, actor_features)
+        actions, log_prob = model.actor.action_log_prob(actor_features)
+        return model._actor_loss(critic_features, actions, log_prob.reshape(-1, 1), *extra)
+
     critic_encoder = list(model.critic.features_extractor.parameters())
     # The actor loss alone, with a backward pass over every parameter: nothing of it reaches the critic's encoder
     model.policy.zero_grad(set_to_none=True)
     features = model.critic.features_extractor(*model._current_inputs(data)).detach()
     actor_features = features if share else model.policy.actor_features(*model._current_inputs(data))
-    model._actor_loss(features, actor_features, losses, **extra).backward()
+    actor_loss(features, actor_features).backward()
     assert all(p.grad is None or not p.grad.any() for p in critic_encoder)
     # ... while the actor's MLP (and its own encoder, unshared) gets one
     head = [p for name, p in model.actor.named_parameters() if not name.startswith("features_extractor")]
@@ -199,10 +208,11 @@ def test_actor_loss_leaves_the_shared_encoder_without_gradient(algo, share):
     # A whole update: the critic step's gradients on the encoder are what its optimizer steps on, and the actor
     # step leaves every gradient of the critic as the critic step left it
     model.policy.zero_grad(set_to_none=True)
-    critic_features, future_targets = model._critic_step(data, model._target_q_values(data, **extra), losses)
+    critic_features, future_targets = model._critic_step(data, model._target_q_values(data, *extra), losses)
     after_critic = [None if p.grad is None else p.grad.clone() for p in model.critic.parameters()]
     assert any(g is not None and g.any() for g in after_critic[: len(critic_encoder)])
-    model._actor_step(data, critic_features, future_targets, losses, **extra)
+    actor_features = model._actor_features(data, critic_features)
+    model._actor_step(actor_features, actor_loss(critic_features, actor_features), future_targets, losses)
     for before, parameter in zip(after_critic, model.critic.parameters(), strict=True):
         assert (before is None and parameter.grad is None) or th.equal(before, parameter.grad)
 
@@ -312,7 +322,8 @@ def test_history_learning_rate_reaches_the_history_groups():
 def test_policy_options_have_one_home(tmp_path):
     signature = inspect.signature(MultiViewBasePolicy.__init__).parameters
     fixed = {"self", "observation_space", "action_space", "lr_schedule", "optimizer_class", "optimizer_kwargs"}
-    assert set(signature) - fixed - {"normalize_images"} == set(POLICY_OPTIONS)
+    # normalize_images and use_sde are SB3's, accepted and never saved (images and gSDE are not supported)
+    assert set(signature) - fixed - {"normalize_images", "use_sde"} == set(POLICY_OPTIONS)
     # Two sets of options, since some exclude others (symlog or unit scale, normalised or symlog targets, views without
     # 'present' or future_trains_present=False): between them every option takes a value other than its default, and
     # each must come back from save and load as it was passed
@@ -406,3 +417,65 @@ def test_zoo_entry_builds_and_the_sampler_builds_mvsac(env_id, tmp_path):
         assert sampled.gamma == pytest.approx(trial.user_attrs["gamma"]) and sampled.tau == kwargs["tau"]
         for name, value in kwargs["policy_kwargs"].items():
             assert getattr(sampled.policy, name) == value, name
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_policy_kwargs_that_sb3_sac_has_written_into_are_accepted(algo):
+    # Comparing SAC with MVSAC from one dict: SB3's SAC writes use_sde into it
+    policy_kwargs = {"net_arch": [16]}
+    SAC("MlpPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs, buffer_size=10, device="cpu")
+    assert policy_kwargs == {"net_arch": [16], "use_sde": False}
+    model = algo("MlpMultiViewPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs, buffer_size=10, device="cpu")
+    assert model.policy.net_arch == [16]
+    # gSDE itself is refused by the policy as MVSAC refuses it, naming what to pass
+    name = type(model.policy).__name__
+    with pytest.raises(ValueError, match=rf"^{name} does not support gSDE \(use_sde=True\): .*\. Pass use_sde=False\.$"):
+        algo("MlpMultiViewPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [16], "use_sde": True}, buffer_size=10)
+
+
+class MatrixActionEnv(gym.Env):
+    """Actions of shape (2, 2): the reward is minus the squared distance of the action from a fixed matrix."""
+
+    observation_space = spaces.Box(-np.inf, np.inf, (3,), dtype=np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (2, 2), dtype=np.float32)
+    target = np.array([[0.5, -0.5], [0.0, 0.25]], dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.np_random.normal(size=3).astype(np.float32), {}
+
+    def step(self, action):
+        assert action.shape == (2, 2), action.shape
+        self.t += 1
+        reward = -float(np.square(action - self.target).sum())
+        return self.np_random.normal(size=3).astype(np.float32), reward, False, self.t >= 20, {}
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_an_action_space_of_any_shape_trains_predicts_saves_and_loads(algo, n_envs, tmp_path):
+    env = make_vec_env(MatrixActionEnv, n_envs=n_envs, seed=0)
+    model = tiny(algo, env=env, seed=0).learn(300)
+    if algo is MVRL:
+        # The default exploration noise has the action space's shape (flat before, which failed at the first step)
+        noise = model.action_noise if n_envs == 1 else model.action_noise.base_noise
+        assert noise._mu.shape == noise._sigma.shape == (2, 2)
+    observations = np.random.default_rng(0).normal(size=(8, n_envs, 3)).astype(np.float32)
+
+    def episode(model) -> np.ndarray:
+        state, actions = None, []
+        for observation in observations:
+            action, state = model.predict(observation, state=state, deterministic=True)
+            assert action.shape == (n_envs, 2, 2)
+            actions.append(action)
+        return np.array(actions)
+
+    actions = episode(model)
+    single, _ = model.predict(observations[0, 0], deterministic=True)
+    assert single.shape == (2, 2)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model", env=env, device="cpu")
+    np.testing.assert_array_equal(episode(loaded), actions)
+    # and it trains on after the load
+    loaded.learn(50, reset_num_timesteps=False)

@@ -50,3 +50,75 @@ def test_wheel_ships_the_hyperparameters() -> None:
     smoke = (ROOT / ".ci" / "wheel_smoke").read_text()
     assert smoke.index("torch==2.13.0") < smoke.index('"$wheel[export]"')
     assert "sb3_mvrl/zoo/hyperparams/{mvrl,td3,sac,td3_history}.yml" in smoke
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """
+    The sdist and the wheel, as ``python -m build`` makes them (the wheel from the sdist), built from a copy of the
+    files the package is made of, so that the build writes nothing into the checkout.
+    """
+    import shutil
+    import subprocess
+    import sys
+
+    source = tmp_path_factory.mktemp("source")
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy2(ROOT / name, source / name)
+    # sb3_mvrl/zoo/hyperparams is a link to the top-level folder, which the build turns into a copy
+    shutil.copytree(ROOT / "hyperparams", source / "hyperparams")
+    shutil.copytree(ROOT / "sb3_mvrl", source / "sb3_mvrl", symlinks=True, ignore=shutil.ignore_patterns("__pycache__"))
+    dist = source / "dist"
+    # No isolation: the installed setuptools (the release extra's build needs no download then)
+    subprocess.run(
+        [sys.executable, "-m", "build", "--no-isolation", "--outdir", str(dist), str(source)],
+        check=True,
+        capture_output=True,
+    )
+    (sdist,) = dist.glob("*.tar.gz")
+    (wheel,) = dist.glob("*.whl")
+    return {"sdist": sdist, "wheel": wheel}
+
+
+def test_pyproject_ships_the_licence() -> None:
+    project = _pyproject()["project"]
+    assert project["license-files"] == ["LICENSE"]
+    text = (ROOT / "LICENSE").read_text()
+    # The licence that pyproject.toml declares
+    assert text.startswith("MIT License\n") and "Permission is hereby granted, free of charge" in text
+
+
+def test_the_wheel_and_the_sdist_contain_the_licence(built: dict[str, Path]) -> None:
+    import tarfile
+    import zipfile
+
+    licence = (ROOT / "LICENSE").read_bytes()
+    with zipfile.ZipFile(built["wheel"]) as wheel:
+        names = wheel.namelist()
+        (path,) = [name for name in names if name.endswith(".dist-info/licenses/LICENSE")]
+        assert wheel.read(path) == licence
+        metadata = wheel.read(next(name for name in names if name.endswith(".dist-info/METADATA"))).decode()
+    assert "License-Expression: MIT" in metadata and "License-File: LICENSE" in metadata
+    with tarfile.open(built["sdist"]) as sdist:
+        members = {member.name.split("/", 1)[1]: member for member in sdist.getmembers() if "/" in member.name}
+        assert "LICENSE" in members
+        extracted = sdist.extractfile(members["LICENSE"])
+        assert extracted is not None and extracted.read() == licence
+
+
+def test_citation_file_parses_with_the_package_version() -> None:
+    import yaml
+
+    import sb3_mvrl
+
+    citation = yaml.safe_load((ROOT / "CITATION.cff").read_text(encoding="utf-8"))
+    # The keys that the Citation File Format requires, and the paper as the preferred citation
+    assert {"cff-version", "message", "title", "authors"} <= set(citation)
+    assert citation["cff-version"] == "1.2.0"
+    assert citation["authors"] and all("name" in author or "family-names" in author for author in citation["authors"])
+    assert citation["version"] == sb3_mvrl.__version__
+    assert citation["license"] == _pyproject()["project"]["license"]
+    paper = citation["preferred-citation"]
+    assert paper["doi"] == "10.1007/s13042-023-01981-9" and paper["year"] == 2024
+    assert [author["family-names"] for author in paper["authors"]] == ["Li", "Zhu", "Wang"]
+    assert {"type", "title", "authors"} <= set(paper)

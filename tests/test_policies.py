@@ -1,11 +1,18 @@
-"""The multi-view extractor: how its GRU reads the window (chunks, padding) and where gradients flow."""
+"""
+The multi-view extractor: how its GRU reads the window (chunks, padding) and where gradients flow; the policies'
+extension points (make_critic, make_actor).
+"""
 
+import numpy as np
 import pytest
 import torch as th
+from conftest import TINY_POLICY
 from gymnasium import spaces
+from torch import nn
 
-from sb3_mvrl import MVRL
-from sb3_mvrl.mvrl.policies import MultiViewExtractor
+from sb3_mvrl import MVRL, MVSAC
+from sb3_mvrl.mvrl.policies import MultiViewActor, MultiViewCritic, MultiViewExtractor, MultiViewPolicy
+from sb3_mvrl.mvsac.policies import MultiViewGaussianActor, MultiViewSACPolicy
 
 OBS_SPACE = spaces.Box(-1, 1, (3,))
 ACTION_SPACE = spaces.Box(-1, 1, (2,))
@@ -98,3 +105,93 @@ def test_training_mode_reaches_every_module_and_spares_the_targets(share):
         policy.set_training_mode(mode)
         assert policy.training == mode and all(module.training == mode for module in online)
         assert not any(module.training for module in targets)
+
+
+def tanh_critic(
+    policy: MultiViewPolicy | MultiViewSACPolicy, features_extractor: MultiViewExtractor | None
+) -> MultiViewCritic:
+    """The default critic with tanh Q-networks: only the activation differs."""
+    if features_extractor is None:
+        features_extractor = policy.make_extractor()
+    return MultiViewCritic(features_extractor, **{**policy.critic_kwargs, "activation_fn": nn.Tanh})
+
+
+class TanhCriticPolicy(MultiViewPolicy):
+    def make_critic(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewCritic:
+        return tanh_critic(self, features_extractor)
+
+
+class TanhCriticSACPolicy(MultiViewSACPolicy):
+    def make_critic(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewCritic:
+        return tanh_critic(self, features_extractor)
+
+
+class WideActorPolicy(MultiViewPolicy):
+    def make_actor(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewActor:
+        if features_extractor is None:
+            features_extractor = self.make_actor_extractor()
+        features_dim = self.critic.features_extractor.features_dim
+        return MultiViewActor(
+            features_dim, features_extractor=features_extractor, **{**self.actor_kwargs, "net_arch": [24, 24]}
+        )
+
+
+class WideActorSACPolicy(MultiViewSACPolicy):
+    def make_actor(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewGaussianActor:
+        if features_extractor is None:
+            features_extractor = self.make_actor_extractor()
+        features_dim = self.critic.features_extractor.features_dim
+        return MultiViewGaussianActor(
+            features_dim, features_extractor=features_extractor, **{**self.actor_kwargs, "net_arch": [24, 24]}
+        )
+
+
+def episode_actions(model: MVRL | MVSAC) -> np.ndarray:
+    """:return: the model's deterministic actions over one episode of fixed observations, with its windows"""
+    observations = np.random.default_rng(0).normal(size=(12, 3)).astype(np.float32)
+    state, actions = None, []
+    for observation in observations:
+        action, state = model.predict(observation, state=state, deterministic=True)
+        actions.append(action)
+    return np.array(actions)
+
+
+@pytest.mark.parametrize(
+    "algo, policy_class",
+    [(MVRL, TanhCriticPolicy), (MVSAC, TanhCriticSACPolicy), (MVRL, WideActorPolicy), (MVSAC, WideActorSACPolicy)],
+)
+@pytest.mark.parametrize("share", [True, False])
+def test_a_policy_that_overrides_make_critic_or_make_actor_trains_saves_and_loads(algo, policy_class, share, tmp_path):
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        policy_kwargs = {**TINY_POLICY, "share_features_extractor": share}
+        model = algo(policy_class, "Pendulum-v1", learning_starts=100, batch_size=32, policy_kwargs=policy_kwargs, seed=0)
+        model.learn(300)
+        policy = model.policy
+        critics = [policy.critic, policy.critic_target]
+        actors = [policy.actor, *([policy.actor_target] if algo is MVRL else [])]
+        if "Tanh" in policy_class.__name__:
+            # The critic and its target are both the subclass's, and nothing else changed: the encoders keep ReLU
+            for critic in critics:
+                activations = {type(module) for net in critic.q_networks for module in net}
+                assert nn.Tanh in activations and nn.ReLU not in activations
+                assert any(isinstance(module, nn.ReLU) for module in critic.features_extractor.modules())
+            for actor in actors:
+                assert any(isinstance(module, nn.ReLU) for module in actor.modules())
+        else:
+            for actor in actors:
+                widths = [m.out_features for m in actor.modules() if isinstance(m, nn.Linear) and m.out_features == 24]
+                assert len(widths) == 2
+            assert all(actor.features_extractor is None for actor in actors) == share
+        # The critic's online and target copies start equal and train apart
+        assert not th.equal(*(next(iter(critic.q_networks[0].parameters())) for critic in critics))
+        actions = episode_actions(model)
+        model.save(tmp_path / "model")
+        loaded = algo.load(tmp_path / "model", device="cpu")
+        assert type(loaded.policy) is policy_class
+        np.testing.assert_array_equal(episode_actions(loaded), actions)
+        for (name, a), (_, b) in zip(policy.state_dict().items(), loaded.policy.state_dict().items(), strict=True):
+            assert th.equal(a, b), name
+    finally:
+        th.set_num_threads(threads)

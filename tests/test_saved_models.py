@@ -1,6 +1,8 @@
 """Models saved by an earlier commit load with the settings they were trained with and act as they did (to float round-off)."""
 
+import inspect
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -9,11 +11,18 @@ import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 
 from sb3_mvrl import MVRL, MVSAC
-from sb3_mvrl.common import defaults
+from sb3_mvrl.common import defaults, deprecation
+from sb3_mvrl.common.policies import MultiViewBasePolicy
+from sb3_mvrl.version import __version__
 
 DATA = Path(__file__).resolve().parent / "data"
 sys.path.insert(0, str(DATA))
+from make_deprecated_models import ACTIONS as DEPRECATED_ACTIONS  # noqa: E402
+from make_deprecated_models import MODELS as DEPRECATED_MODELS  # noqa: E402
+from make_deprecated_models import path as deprecated_model_path  # noqa: E402
 from make_saved_models import act  # noqa: E402
+
+POLICY_DEPRECATED = [option for option, (_, in_policy, _) in DEPRECATED_MODELS.items() if in_policy]
 
 
 def saved_actions(name: str) -> np.ndarray:
@@ -124,3 +133,68 @@ def test_a_policy_saved_alone_before_an_option_existed_keeps_what_it_trained_wit
         assert loaded.history_scale is None
     for (name, a), (_, b) in zip(model.policy.state_dict().items(), loaded.state_dict().items(), strict=True):
         assert th.equal(a, b), name
+
+
+def deprecation_warnings(records: list[warnings.WarningMessage]) -> list[str]:
+    return [str(r.message) for r in records if issubclass(r.category, DeprecationWarning) and "sb3_mvrl" in str(r.message)]
+
+
+def test_the_deprecated_options_go_in_the_next_minor_version():
+    major, minor = (int(part) for part in __version__.split(".")[:2])
+    assert f"{major}.{minor + 1}.0" == deprecation.REMOVED_IN
+    assert set(deprecation.DEPRECATED_OPTIONS) == set(DEPRECATED_MODELS)
+    design = (Path(__file__).resolve().parents[1] / "docs" / "design.md").read_text()
+    assert f"## {deprecation.VERDICTS}" in design
+    # Each warning names a section that exists, and the table has a row per option
+    for option, (_, section) in deprecation.DEPRECATED_OPTIONS.items():
+        assert f"## {section}" in design, section
+        assert f"| `{option}` |" in design, option
+
+
+@pytest.mark.parametrize("option", list(DEPRECATED_MODELS))
+def test_a_deprecated_option_warns_and_a_model_saved_with_it_acts_as_before(option):
+    algo, in_policy, value = DEPRECATED_MODELS[option]
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        # Built with it: one warning, at the user's line, that names the measurement and the version that removes it
+        kwargs = {"policy_kwargs": {"net_arch": [16], option: value}} if in_policy else {option: value}
+        with warnings.catch_warnings(record=True) as records:
+            warnings.simplefilter("always")
+            algo("MlpMultiViewPolicy", "PendulumNoVel-v1", **kwargs, device="cpu")
+        (message,) = deprecation_warnings(records)
+        assert message.startswith(f"{option}={value!r} is deprecated and will be removed in sb3_mvrl {deprecation.REMOVED_IN}")
+        assert deprecation.DEPRECATED_OPTIONS[option].evidence in message and "docs/design.md" in message
+        # It points at the line that passed the option, not into sb3_mvrl or SB3
+        assert [r.filename for r in records if str(r.message) == message] == [__file__]
+        # Saved with it by the code of before: it loads with it, warns once, and acts bit for bit as it did
+        with warnings.catch_warnings(record=True) as records:
+            warnings.simplefilter("always")
+            model = algo.load(deprecated_model_path(option), device="cpu")
+        (message,) = deprecation_warnings(records)
+        assert message.startswith(f"{option}={value!r} is deprecated")
+        saved = model.policy if in_policy else model
+        assert getattr(saved, option) == value
+        np.testing.assert_array_equal(act(model), np.load(DEPRECATED_ACTIONS)[option])
+    finally:
+        th.set_num_threads(threads)
+    if option == "exploration_noise":
+        np.testing.assert_array_equal(model.action_noise._sigma, value * np.ones(1))
+    if option == "batch_size_growth":
+        assert model._n_clusterings > 0
+
+
+@pytest.mark.parametrize("algo", [MVRL, MVSAC])
+def test_the_defaults_do_not_warn(algo, tmp_path):
+    with warnings.catch_warnings(record=True) as records:
+        warnings.simplefilter("always")
+        model = algo("MlpMultiViewPolicy", "PendulumNoVel-v1", policy_kwargs={"net_arch": [16]}, device="cpu")
+        model.save(tmp_path / "model")
+        algo.load(tmp_path / "model", device="cpu")
+        # A model saved before the deprecations, at the defaults of then
+        algo.load(DATA / f"{algo.__name__.lower()}_pendulum_novel.zip", device="cpu")
+        # The deprecated options passed at their defaults
+        kwargs = {"exploration_noise": 0.1} if algo is MVRL else {}
+        policy_kwargs = {name: inspect.signature(MultiViewBasePolicy).parameters[name].default for name in POLICY_DEPRECATED}
+        algo("MlpMultiViewPolicy", "Pendulum-v1", batch_size_growth=False, policy_kwargs=policy_kwargs, **kwargs)
+    assert deprecation_warnings(records) == []

@@ -35,8 +35,12 @@ class MultiViewReplayBufferSamples(NamedTuple):
     next_history_observations: th.Tensor
     next_history_actions: th.Tensor
     next_history_mask: th.Tensor
-    # Kept for compatibility with code written for SB3's ``ReplayBufferSamples`` (n-step returns are not used)
+    # With n-step returns (``n_steps > 1``, else None): per transition, the discount of the bootstrap value
+    # (gamma ** steps taken), the discounted rewards of those steps, and the samples of the segment's last transition,
+    # whose next observation, next window and done the target reads
     discounts: th.Tensor | None = None
+    returns: th.Tensor | None = None
+    last: "MultiViewReplayBufferSamples | None" = None
 
 
 class MultiViewReplayBuffer(ReplayBuffer):
@@ -65,6 +69,10 @@ class MultiViewReplayBuffer(ReplayBuffer):
         boundary either way.
     :param history_length: Number of past (observation, action) pairs in a window
     :param cluster_sample_ratio: Share of each batch drawn evenly across clusters once labels exist (0: uniform)
+    :param n_steps: steps of the n-step returns (1: one-step samples only). A segment stops early at the end of its
+        episode (a termination, a truncation, the start of a new episode after a resume) and at the newest stored
+        transition, as SB3's ``NStepReplayBuffer`` does
+    :param gamma: the discount of the n-step returns
     """
 
     def __init__(
@@ -78,6 +86,8 @@ class MultiViewReplayBuffer(ReplayBuffer):
         handle_timeout_termination: bool = True,
         history_length: int = 15,
         cluster_sample_ratio: float = 0.0,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ):
         check_optimize_memory_usage(optimize_memory_usage)
         check_history_length(history_length)
@@ -91,7 +101,11 @@ class MultiViewReplayBuffer(ReplayBuffer):
             optimize_memory_usage=False,
             handle_timeout_termination=handle_timeout_termination,
         )
+        if n_steps < 1:
+            raise ValueError(f"n_steps must be at least 1 (1: one-step targets), got {n_steps}.")
         self.history_length = history_length
+        self.n_steps = n_steps
+        self.gamma = gamma
         # Steps of the same episode before each stored transition: enough to rebuild every window
         self.episode_steps = np.zeros((self.buffer_size, self.n_envs), dtype=np.int32)
         self._current_episode_steps = np.zeros(self.n_envs, dtype=np.int32)
@@ -166,8 +180,46 @@ class MultiViewReplayBuffer(ReplayBuffer):
         :param batch_inds: buffer slots, shape (batch,)
         :param env_indices: env columns, shape (batch,)
         :param env: VecNormalize wrapper whose statistics normalize observations and rewards, if any
-        :return: the samples, as float32 tensors on the buffer's device
+        :return: the samples, as float32 tensors on the buffer's device (with the n-step fields when ``n_steps > 1``)
         """
+        samples = self._one_step_samples(batch_inds, env_indices, env)
+        if self.n_steps == 1:
+            return samples
+        steps = self.n_step_segments(batch_inds, env_indices)
+        offsets = np.arange(self.n_steps)
+        slots = (batch_inds[:, None] + offsets[None, :]) % self.buffer_size
+        in_segment = offsets[None, :] <= steps[:, None] - 1
+        rewards = self._normalize_reward(self.rewards[slots, env_indices[:, None]], env).astype(np.float32)
+        discounted = np.where(in_segment, rewards * (self.gamma ** offsets.astype(np.float32)), 0.0).astype(np.float32)
+        returns = discounted.sum(axis=1, keepdims=True, dtype=np.float32)
+        discounts = (self.gamma ** steps.astype(np.float32)).reshape(-1, 1).astype(np.float32)
+        last = self._one_step_samples((batch_inds + steps - 1) % self.buffer_size, env_indices, env)
+        return samples._replace(
+            discounts=self.to_torch(discounts, copy=False), returns=self.to_torch(returns, copy=False), last=last
+        )
+
+    def n_step_segments(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        """
+        How many steps each transition's n-step segment takes: up to ``n_steps``, ending early with the last
+        transition of its episode or with the newest stored transition (whose successor is not stored yet).
+
+        :param batch_inds: buffer slots of the first transitions, shape (batch,)
+        :param env_indices: env column of each, shape (batch,)
+        :return: (batch,) the number of transitions in each segment, from 1 to ``n_steps``
+        """
+        offsets = np.arange(self.n_steps)
+        slots = (batch_inds[:, None] + offsets[None, :]) % self.buffer_size
+        envs = env_indices[:, None]
+        # A transition ends its episode when the one stored after it starts a new one (episode_steps 0): after a
+        # termination or truncation, and where a resumed run ended its stopped episodes
+        following = self.episode_steps[(slots + 1) % self.buffer_size, envs]
+        ends = (following == 0) | (slots == (self.pos - 1) % self.buffer_size)
+        first_end = np.where(ends.any(axis=1), ends.argmax(axis=1), self.n_steps - 1)
+        return first_end + 1
+
+    def _one_step_samples(
+        self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
+    ) -> MultiViewReplayBufferSamples:
         slots, valid = self.window_indices(batch_inds, env_indices)
         # ``take`` on flat (slot, env) rows gathers several times faster than indexing two axes
         rows = (slots * self.n_envs + env_indices[:, None]).reshape(-1)

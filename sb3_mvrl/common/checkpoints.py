@@ -4,7 +4,7 @@ Checkpoints that a run resumes from after a stop (a preempted machine, a crash, 
 SB3's ``CheckpointCallback`` writes the model, the replay buffer and the VecNormalize statistics; this adds what a
 resume needs besides (the evaluations so far, the callbacks' counters, the random states, the steps at which the run
 resumed) and writes each checkpoint atomically: into a staging folder, then renamed, with a manifest of sizes and
-hashes that a reader checks, so that a process killed at any moment leaves the last complete checkpoint.
+hashes that a reader checks, so that a process killed at any moment leaves the last complete checkpoint::
 
     checkpoints = ResumableCheckpointCallback(50_000, "run/checkpoint", eval_callback=eval_callback)
     checkpoint = latest_checkpoint("run/checkpoint")

@@ -1,6 +1,14 @@
 """Checks of the settings that the algorithms, the replay buffer and the policy share, each written once."""
 
 
+class UnsupportedSpaceError(ValueError, AssertionError):
+    """
+    An observation or action space that the multi-view policies do not take. SB3's algorithms assert their spaces, so
+    code written for them catches an ``AssertionError``: this is one, and a ``ValueError`` too (it still fires under
+    ``python -O``, which drops asserts).
+    """
+
+
 def check_history_length(history_length: int) -> None:
     """
     :param history_length: number of past (observation, action) pairs in a window
@@ -43,3 +51,17 @@ def check_non_negative(**values: float) -> None:
     for name, value in values.items():
         if value < 0:
             raise ValueError(f"{name} must be non-negative (0 turns it off), got {value}: pass {name}>=0.")
+
+
+def check_use_sde(use_sde: bool, name: str, exploration: str) -> None:
+    """
+    SB3's ``SAC`` writes ``use_sde`` into the ``policy_kwargs`` dict it is given, so a dict shared with it reaches the
+    multi-view policies with ``use_sde=False``: accepted, and ``True`` refused.
+
+    :param use_sde: SB3's gSDE setting
+    :param name: what refuses it (the algorithm or the policy class)
+    :param exploration: how its actor explores instead
+    :raises ValueError: when it is True
+    """
+    if use_sde:
+        raise ValueError(f"{name} does not support gSDE (use_sde=True): {exploration}. Pass use_sde=False.")

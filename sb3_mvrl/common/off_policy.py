@@ -32,7 +32,8 @@ from sb3_mvrl.common.checks import (
     check_optimize_memory_usage,
 )
 from sb3_mvrl.common.clustering import MultiViewKMeans
-from sb3_mvrl.common.history import HistoryState, push_history, reset_history
+from sb3_mvrl.common.deprecation import warn_deprecated_options
+from sb3_mvrl.common.history import HistoryState, non_finite_message, push_history, reset_history
 from sb3_mvrl.common.policies import MultiViewBasePolicy
 from sb3_mvrl.common.torch_layers import MultiViewCritic, check_spaces, future_loss, symlog
 
@@ -66,14 +67,21 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
     :param replay_buffer_class: a ``MultiViewReplayBuffer`` subclass (default: ``MultiViewReplayBuffer``)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
     :param optimize_memory_usage: not supported (the buffer already stores each transition once)
+    :param n_steps: n-step returns for the critic's target, as SB3's ``n_steps`` (1: the one-step target); the target
+        reads the window that ends at step t+n-1 and stops at an episode end, and the future head keeps its one-step
+        targets
     :param history_length: number of past (observation, action) pairs the policy sees
     :param future_coef: weight of the future head's auxiliary loss
     :param n_clusters: number of clusters of the multi-view clustering
     :param cluster_freq: environment steps between two clusterings of the replay buffer
     :param cluster_sample_ratio: share of each batch drawn evenly across clusters (0: no clustering)
-    :param batch_size_growth: grow the batch size after each clustering, as in the paper
+    :param batch_size_growth: grow the batch size after each clustering, as in the paper; deprecated (never run),
+        removed in sb3_mvrl 0.2.0
     :param clustering_kwargs: keyword arguments for ``MultiViewKMeans``
     :param stats_window_size: Window size for the rollout logging
+    :param allow_non_finite: let NaN and infinite observations, rewards and actions into the windows and the replay
+        buffer instead of stopping ``learn()`` and ``predict()`` with an error (for observations that carry NaN on
+        purpose); a NaN then stays in each window that holds it until the window is cleared or the step leaves it
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
@@ -86,6 +94,9 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
     critic: MultiViewCritic
     critic_target: MultiViewCritic
     replay_buffer: MultiViewReplayBuffer
+    # The Polyak pairs of _polyak_update, listed once by the subclass's _create_aliases
+    _online_parameters: list[th.nn.Parameter]
+    _target_parameters: list[th.nn.Parameter]
     # The losses that train() logs, as ``train/{name}`` (the mean over the call's gradient steps)
     _loss_names: tuple[str, ...] = ("actor_loss", "critic_loss", "future_loss")
 
@@ -106,6 +117,7 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         replay_buffer_class: type[MultiViewReplayBuffer] | None,
         replay_buffer_kwargs: dict[str, Any] | None,
         optimize_memory_usage: bool,
+        n_steps: int,
         history_length: int,
         future_coef: float,
         n_clusters: int,
@@ -114,6 +126,7 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         batch_size_growth: bool,
         clustering_kwargs: dict[str, Any] | None,
         stats_window_size: int,
+        allow_non_finite: bool,
         tensorboard_log: str | None,
         policy_kwargs: dict[str, Any] | None,
         verbose: int,
@@ -191,6 +204,9 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.clustering_kwargs = clustering_kwargs or {}
         self._n_clusterings = 0
         self._last_clustering_step = 0
+        # SB3's own n-step buffer is not used (ours rebuilds the windows at t+n too): set after SB3's __init__
+        self.n_steps = n_steps
+        self.allow_non_finite = allow_non_finite
         # Per-env windows of the training rollouts (kept apart from the states that predict() hands out)
         self._history: HistoryState | None = None
 
@@ -209,12 +225,16 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
                 f"{np.dtype(LABEL_DTYPE).name} cluster labels hold: pass n_clusters <= {MAX_CLUSTERS}."
             )
         check_non_negative(future_coef=self.future_coef)
+        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, (int, np.integer)) or self.n_steps < 1:
+            raise ValueError(f"n_steps must be a positive int (1: one-step targets), got {self.n_steps!r}.")
         if isinstance(self.history_learning_rate, (int, float)) and self.history_learning_rate <= 0:
             raise ValueError(
                 f"history_learning_rate must be positive, got {self.history_learning_rate}: pass None to use learning_rate."
             )
         # Bad clustering settings fail now rather than at the first clustering, cluster_freq steps into training
         MultiViewKMeans(n_clusters=self.n_clusters, **self.clustering_kwargs).check_params()
+        # Here, so that a model loaded with a deprecated setting warns as one built with it does
+        warn_deprecated_options({"batch_size_growth": self.batch_size_growth}, {"batch_size_growth": False})
 
     # The defaults' version of a model that recorded none: saved before versions were recorded
     policy_defaults_version: int = 0
@@ -243,7 +263,18 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
                 )
         # The model's value wins over one saved with the model (e.g. load(..., cluster_sample_ratio=0))
         self.replay_buffer_kwargs["cluster_sample_ratio"] = self.cluster_sample_ratio
-        super()._setup_model()
+        # The buffer computes the n-step returns itself; one-step buffers are built exactly as before n_steps existed
+        for option in ("n_steps", "gamma"):
+            self.replay_buffer_kwargs.pop(option, None)
+        if self.n_steps > 1:
+            self.replay_buffer_kwargs.update(n_steps=self.n_steps, gamma=self.gamma)
+        # SB3 warns that its n_steps is ignored with a replay buffer class of one's own: here the class handles it
+        n_steps, self.n_steps = self.n_steps, 1
+        try:
+            super()._setup_model()
+        finally:
+            self.n_steps = n_steps
+        self.policy.allow_non_finite = self.allow_non_finite
         self.history_lr_schedule = (
             self.lr_schedule if self.history_learning_rate is None else FloatSchedule(self.history_learning_rate)
         )
@@ -283,6 +314,14 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
             # The envs were reset: every env starts a new episode, in the windows and in the buffer
             self._history = self.policy.initial_state(self.n_envs)
             self.replay_buffer.start_new_episodes()
+        # The first observations, which the first transitions store; every later one is checked as it arrives
+        first = self._last_original_obs if self._vec_normalize_env is not None else self._last_obs
+        problem = None if self.allow_non_finite else non_finite_message(np.asarray(first, dtype=np.float64))
+        if problem is not None:
+            raise ValueError(
+                f"learn() got a {problem} from env.reset(): wrap the env in SB3's VecCheckNan to find where it comes "
+                "from and fix the env, or pass allow_non_finite=True if NaN are meant."
+            )
         return result
 
     def _sample_action(
@@ -313,10 +352,42 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         infos: list[dict[str, Any]],
     ) -> None:
         assert self._history is not None
+        if not self.allow_non_finite:
+            self._check_finite_transition(buffer_action, new_obs, reward, infos)
         # The window gets the observation acted on (normalised, as the buffer's samples are) and the scaled action stored
         self._history = push_history(self._history, self._last_obs, buffer_action)  # type: ignore[arg-type]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._history = reset_history(self._history, dones)
+
+    def _check_finite_transition(
+        self, buffer_action: np.ndarray, new_obs: np.ndarray, reward: np.ndarray, infos: list[dict[str, Any]]
+    ) -> None:
+        """
+        Stop ``learn()`` at the first non-finite observation, reward or action, before it reaches the replay buffer and
+        the windows: everything stored before it stays valid.
+
+        :raises ValueError: naming the env, the dimensions and the fix
+        """
+        vec_normalize = self._vec_normalize_env
+        # What the buffer would store: the raw values (VecNormalize clips an infinity into range)
+        observations = vec_normalize.get_original_obs() if vec_normalize is not None else new_obs
+        rewards = vec_normalize.get_original_reward() if vec_normalize is not None else reward
+        checks = [("observation", observations, None), ("reward", np.reshape(rewards, (-1, 1)), None)]
+        checks.append(("action", buffer_action, None))
+        # The final observations of the episodes that ended at this step, which the buffer stores as next observations
+        ended = [env for env, info in enumerate(infos) if info.get("terminal_observation") is not None]
+        if ended:
+            checks.append(("final observation", np.stack([infos[env]["terminal_observation"] for env in ended]), ended))
+        for what, values, envs in checks:
+            problem = non_finite_message(np.asarray(values, dtype=np.float64), what, envs)
+            if problem is not None:
+                raise ValueError(
+                    f"learn() stopped at step {self.num_timesteps}: {problem}. Nothing of this step reached the replay "
+                    f"buffer: the {self.replay_buffer.size() * self.n_envs} transitions stored before it are valid "
+                    "(save_replay_buffer keeps them). Wrap the env in SB3's VecCheckNan to find where the value comes "
+                    "from, fix the env and learn on (set_env, then learn(..., reset_num_timesteps=False)), or pass "
+                    "allow_non_finite=True if NaN are meant."
+                )
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """
@@ -524,6 +595,22 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         """
         return data.next_observations, data.next_history_observations, data.next_history_actions, data.next_history_mask
 
+    def _bootstrap(
+        self, data: MultiViewReplayBufferSamples
+    ) -> tuple[tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor], th.Tensor, th.Tensor, th.Tensor | float]:
+        """
+        What the critic's target reads: ``rewards + (1 - dones) * discounts * Q(inputs)``.
+
+        :param data: the batch
+        :return: the encoders' inputs to bootstrap from, the rewards, the dones and the discount: one-step (the next
+            step, ``gamma``), or with ``n_steps > 1`` the step after the n-step segment (its next observation and the
+            window that ends at its last transition), the segment's discounted rewards and ``gamma ** steps``
+        """
+        if data.last is None:
+            return self._next_inputs(data), data.rewards, data.dones, self.gamma
+        assert data.returns is not None and data.discounts is not None
+        return self._next_inputs(data.last), data.returns, data.last.dones, data.discounts
+
     def _min_target_q(self, next_features: th.Tensor, next_actions: th.Tensor) -> th.Tensor:
         """
         :param next_features: the target critic encoder's features of the next step
@@ -574,44 +661,38 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.critic.optimizer.step()
         return features.detach(), future_targets
 
-    @abstractmethod
-    def _actor_loss(self, critic_features: th.Tensor, actor_features: th.Tensor, losses: Losses, **kwargs: Any) -> th.Tensor:
+    def _actor_features(self, data: MultiViewReplayBufferSamples, critic_features: th.Tensor) -> th.Tensor:
         """
-        :param critic_features: the critic encoder's features, detached
-        :param actor_features: the features the actor acts on (the same, detached, with a shared encoder)
-        :param losses: where the detached losses go
-        :param kwargs: what the subclass's :meth:`_train_step` passes to :meth:`_actor_step`
-        :return: the algorithm's actor loss, without the future head's auxiliary loss
+        :param data: the batch
+        :param critic_features: the critic encoder's features, from :meth:`_critic_step`
+        :return: the features the actor acts on: the critic's, detached, with a shared encoder; its own encoder's, with
+            gradient, otherwise
         """
+        shared = self.actor.features_extractor is None
+        return critic_features if shared else self.policy.actor_features(*self._current_inputs(data))
 
     def _actor_step(
         self,
-        data: MultiViewReplayBufferSamples,
-        critic_features: th.Tensor,
+        actor_features: th.Tensor,
+        actor_loss: th.Tensor,
         future_targets: tuple[th.Tensor, th.Tensor] | None,
         losses: Losses,
-        **kwargs: Any,
     ) -> None:
         """
-        One gradient step of the actor. The actor loss never trains the critic: its encoder's features come detached
-        from the critic step (a one-step lag that saves a GRU pass per actor update), and the backward pass stops at
-        the actor's parameters, so that no gradient of the critic's weights is computed only to be thrown away.
-        An actor with its own encoder (``share_features_extractor=False``) trains it by the actor loss and the
-        future head's auxiliary loss.
+        One gradient step of the actor on the algorithm's actor loss. The actor loss never trains the critic: its
+        encoder's features come detached from the critic step (a one-step lag that saves a GRU pass per actor update),
+        and the backward pass stops at the actor's parameters, so that no gradient of the critic's weights is computed
+        only to be thrown away. An actor with its own encoder (``share_features_extractor=False``) trains it by the
+        actor loss and the future head's auxiliary loss.
 
-        :param data: the batch
-        :param critic_features: the critic encoder's features, from :meth:`_critic_step`
+        :param actor_features: the features the actor acted on, from :meth:`_actor_features`
+        :param actor_loss: the algorithm's actor loss on them, without the future head's auxiliary loss
         :param future_targets: the future head's targets, from :meth:`_critic_step`
         :param losses: where the detached losses go
-        :param kwargs: passed to :meth:`_actor_loss`
         """
-        shared = self.actor.features_extractor is None
-        actor_features = critic_features if shared else self.policy.actor_features(*self._current_inputs(data))
-        actor_loss = self._actor_loss(critic_features, actor_features, losses, **kwargs)
         losses["actor_loss"].append(actor_loss.detach())
-        if not shared:
+        if self.actor.features_extractor is not None:
             # The actor's own encoder learns the action-free future head, if it has one
-            assert self.actor.features_extractor is not None
             actor_prediction = self.actor.features_extractor.future_prediction(actor_features)
             if actor_prediction is not None:
                 # The actor's head exists only where the critic's does, so the targets are there
@@ -620,6 +701,15 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         self.actor.optimizer.zero_grad()
         actor_loss.backward(inputs=self._actor_parameters)
         self.actor.optimizer.step()
+
+    @th.no_grad()
+    def _polyak_update(self) -> None:
+        """
+        The soft update of the targets, ``target += tau * (online - target)``, as SB3's ``polyak_update`` but with
+        ``lerp_``: one kernel per tensor instead of two.
+        """
+        for target, online in zip(self._target_parameters, self._online_parameters, strict=True):
+            target.lerp_(online, self.tau)
 
     def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
         """

@@ -3,6 +3,7 @@ The policy that MVRL's and MVSAC's policies share: encoders, twin critics and th
 ``predict``, the options and the optimizers' parameter groups. Only the actor differs between them.
 """
 
+import inspect
 from abc import abstractmethod
 from collections.abc import Sequence
 from typing import Any, TypeVar
@@ -16,8 +17,16 @@ from stable_baselines3.common.utils import get_device
 from torch import nn
 
 from sb3_mvrl.common import defaults
-from sb3_mvrl.common.checks import check_history_length
-from sb3_mvrl.common.history import HistoryState, empty_history, push_history, reset_history
+from sb3_mvrl.common.checks import check_history_length, check_use_sde
+from sb3_mvrl.common.deprecation import warn_deprecated_options
+from sb3_mvrl.common.history import (
+    HistoryState,
+    check_episode_start,
+    empty_history,
+    non_finite_message,
+    push_history,
+    reset_history,
+)
 from sb3_mvrl.common.torch_layers import (
     VIEWS,
     FutureTargetNorm,
@@ -63,7 +72,14 @@ POLICY_OPTIONS = (
 class MultiViewBasePolicy(BasePolicy):
     """
     The policy base of the multi-view algorithms: twin (or more) critics on multi-view features, their targets,
-    an actor that a subclass builds (:meth:`_build_actor`), and ``predict`` with the history windows as ``state``.
+    an actor that a subclass builds (:meth:`make_actor`), and ``predict`` with the history windows as ``state``.
+
+    As in SB3's ``TD3Policy`` and ``SACPolicy``, :meth:`make_critic` and :meth:`make_actor` build the networks, the
+    targets included: a subclass that overrides one of them replaces the critic or the actor (another activation, other
+    Q-networks) without copying the rest. The encoders come from :meth:`make_extractor`.
+
+    The options marked deprecated warn when they are given a value other than their default, and are removed in
+    sb3_mvrl 0.2.0 (docs/design.md, "Options: evidence and verdict"); until then they work as before.
 
     By default actor and critic share one encoder (``share_features_extractor=True``): the algorithm's critic loss
     and the future head's auxiliary loss train it, and the actor reads its features detached. With
@@ -79,20 +95,21 @@ class MultiViewBasePolicy(BasePolicy):
     :param views: the views to use, any of ``("history", "present", "future")``; each ablation is one argument
     :param history_hidden_size: width of the history GRU
     :param history_chunk_size: number of consecutive window steps that one GRU step reads
-    :param history_grad_steps: number of last window steps that gradients flow through (None: all)
+    :param history_grad_steps: number of last window steps that gradients flow through (None: all); deprecated
     :param present_dim: output width of the present MLP
     :param future_dim: width of the future embedding
     :param future_action: the future head conditions on the action: it sits in the critic and predicts
         (next observation, reward) from the critic's features and the action; the actor reads history and
-        present features only. False: one action-free head in the encoder, read by actor and critic
+        present features only. False: one action-free head in the encoder, read by actor and critic; deprecated
     :param future_features: the future head's prediction is an input of the heads (actor and critic, or the
-        Q-networks with ``future_action``); False: the head is an auxiliary loss only, that shapes the encoder
+        Q-networks with ``future_action``); False: the head is an auxiliary loss only, that shapes the encoder;
+        deprecated
     :param future_trains_present: the future head's loss trains the present MLP as well as the history encoder;
-        False: the present MLP learns from the critic loss alone
+        False: the present MLP learns from the critic loss alone; deprecated
     :param history_gain: initial gain of the history features' LayerNorm (below 1: the history view starts
-        near closed)
+        near closed); deprecated
     :param history_symlog: the history GRU reads ``symlog(x) = sign(x) * log(1 + abs(x))`` of the window's observations,
-        so that large observations (joint velocities) do not saturate its gates
+        so that large observations (joint velocities) do not saturate its gates; deprecated
     :param history_unit_scale: the history GRU reads each observed dimension divided by max(1, its root mean square
         / ``history_scale_bound``) (:class:`UnitScale`, saved with the policy), the statistics fitted once after
         exploration or running over the training batches (``history_scale_fixed``): large observations (joint
@@ -106,20 +123,28 @@ class MultiViewBasePolicy(BasePolicy):
         with ``learning_starts`` below ``batch_size``, at the first update whose buffer holds a batch (the
         observations read unscaled until then). None: True (False before the defaults' version 1)
     :param normalize_future: the future head predicts its targets standardised by their running mean and
-        variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation
+        variance (:class:`FutureTargetNorm`), so that its loss does not scale with the observation; deprecated
     :param future_symlog: the future head predicts ``symlog`` of the next observation (the reward as it is):
         large targets (joint velocities) are compressed, so that they do not dominate the loss, and small ones
-        are nearly unchanged, so that, unlike ``normalize_future``, a barely moving dimension is not amplified
+        are nearly unchanged, so that, unlike ``normalize_future``, a barely moving dimension is not amplified;
+        deprecated
     :param share_features_extractor: whether the actor reads the critic's encoder (see the algorithm's policy)
     :param n_critics: number of Q-networks
     :param optimizer_class: the optimizer to use
     :param optimizer_kwargs: additional keyword arguments for the optimizer
     :param normalize_images: unused (kept for SB3 compatibility: images are not supported)
+    :param use_sde: must be False (kept for SB3 compatibility: SB3's ``SAC`` writes it into the ``policy_kwargs`` it
+        is given); True raises a ``ValueError``
     """
 
     actor: nn.Module
     critic: MultiViewCritic
     critic_target: MultiViewCritic
+    # How the actor explores, for the error that refuses gSDE
+    _exploration: str = "its actor explores without gSDE"
+    # Set by the algorithm from its ``allow_non_finite`` (saved with it, not with the policy): predict() then lets
+    # NaN and infinities into the windows instead of raising
+    allow_non_finite: bool = False
 
     def __init__(
         self,
@@ -150,11 +175,15 @@ class MultiViewBasePolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = False,
+        use_sde: bool = False,
     ):
         # The options' one home is POLICY_OPTIONS: attributes, encoder arguments and saved parameters all come from it
         options = {name: value for name, value in locals().items() if name in POLICY_OPTIONS}
         check_spaces(observation_space, action_space)
         check_history_length(history_length)
+        check_use_sde(use_sde, type(self).__name__, self._exploration)
+        signature = inspect.signature(MultiViewBasePolicy.__init__).parameters
+        warn_deprecated_options(options, {name: signature[name].default for name in options})
         if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
             # Multi-tensor Adam: the same update in a few kernels instead of a Python loop over tensors (CPU too)
             optimizer_kwargs = {"foreach": True}
@@ -195,7 +224,21 @@ class MultiViewBasePolicy(BasePolicy):
         if future_symlog and normalize_future:
             raise ValueError("normalize_future and future_symlog are two choices of the future head's targets: pick one.")
         self.future_norm = FutureTargetNorm(obs_dim + 1) if normalize_future else None
-        self._build(lr_schedule, actor_arch, critic_arch)
+        # What make_actor and make_critic build with, as SB3's actor_kwargs and critic_kwargs
+        self.actor_kwargs: dict[str, Any] = {
+            "action_dim": self.action_dim,
+            "net_arch": actor_arch,
+            "activation_fn": activation_fn,
+        }
+        self.critic_kwargs: dict[str, Any] = {
+            "action_dim": self.action_dim,
+            "net_arch": critic_arch,
+            "activation_fn": activation_fn,
+            "n_critics": n_critics,
+            # The action-aware future head sits in the critic
+            "future_dim": future_dim if future_action and "future" in self.views else None,
+        }
+        self._build(lr_schedule)
 
     @staticmethod
     def _make_history_scale(obs_dim: int, options: dict[str, Any]) -> UnitScale | None:
@@ -237,18 +280,35 @@ class MultiViewBasePolicy(BasePolicy):
         """
         return None if self.share_features_extractor else self.make_extractor()
 
-    def _build(self, lr_schedule: Schedule, actor_arch: list[int], critic_arch: list[int]) -> None:
-        critic_future_dim = self.future_dim if self.future_action and "future" in self.views else None
+    def make_critic(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewCritic:
+        """
+        A new critic, as SB3's ``TD3Policy.make_critic``: the critic and its target are both made here, so a subclass
+        that overrides it replaces both. The algorithms call the critic's ``q_values_and_prediction``, ``q1_forward``
+        and ``forward`` and read its ``features_extractor``: a subclass of :class:`MultiViewCritic` keeps them.
 
-        def make_critic() -> MultiViewCritic:
-            extractor = self.make_extractor()
-            return MultiViewCritic(
-                extractor, self.action_dim, critic_arch, self.activation_fn, self.n_critics, critic_future_dim
-            )
+        :param features_extractor: its encoder; None: a new one (:meth:`make_extractor`)
+        :return: the critic
+        """
+        if features_extractor is None:
+            features_extractor = self.make_extractor()
+        return MultiViewCritic(features_extractor, **self.critic_kwargs)
 
-        self.critic, self.critic_target = make_critic(), make_critic()
+    @abstractmethod
+    def make_actor(self, features_extractor: MultiViewExtractor | None = None) -> nn.Module:
+        """
+        A new actor, as SB3's ``make_actor``, built after the critics (it reads their features' width): the actor and any
+        target of it are each made by it, so a subclass that overrides it replaces both.
+
+        :param features_extractor: its own encoder; None: as :meth:`make_actor_extractor` decides (a new one, or none
+            when it reads the critic's)
+        :return: the actor
+        """
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        # Parameters are created in this order (critic, critic target, actor, actor target): a seed gives the same weights
+        self.critic, self.critic_target = self.make_critic(), self.make_critic()
         self.critic_target.load_state_dict(self.critic.state_dict())
-        self._build_actor(actor_arch)
+        self._build_actor()
         # Target networks are only updated by polyak averaging
         self.critic_target.train(False)
         modules = [*self.actor.modules(), *self.critic.modules()]
@@ -261,14 +321,9 @@ class MultiViewBasePolicy(BasePolicy):
             self.param_groups(self.actor), lr=lr_schedule(1), **self.optimizer_kwargs
         )
 
-    @abstractmethod
-    def _build_actor(self, net_arch: list[int]) -> None:
-        """
-        Build ``self.actor`` (with its own encoder from :meth:`make_actor_extractor` as ``features_extractor``, or
-        None) and any target of it, after the critics.
-
-        :param net_arch: hidden layer sizes of the actor
-        """
+    def _build_actor(self) -> None:
+        """Build ``self.actor`` and any target of it (with :meth:`make_actor`), after the critics."""
+        self.actor = self.make_actor()
 
     @abstractmethod
     def _actor_action(self, features: th.Tensor, deterministic: bool) -> th.Tensor:
@@ -442,7 +497,8 @@ class MultiViewBasePolicy(BasePolicy):
         :param observation: the observation, with or without a leading n_envs dimension
         :param state: ``(history_observations, history_actions, history_mask)`` with a leading n_envs
             dimension, as returned by the previous call; None means the start of an episode
-        :param episode_start: where true, the env's window is cleared before acting
+        :param episode_start: one boolean per env (bools, or numbers exactly 0 or 1): where true, the env's window is
+            cleared (set to its empty state) before acting
         :param deterministic: the mode of a stochastic actor (MVSAC's) instead of a sample; MVRL's actor is
             deterministic either way (its exploration noise is added in training only)
         :return: the actions and the windows that end at this step
@@ -453,15 +509,18 @@ class MultiViewBasePolicy(BasePolicy):
         n_envs = obs_tensor.shape[0]
         history = self.initial_state(n_envs) if state is None else self._check_state(state, n_envs)
         if episode_start is not None:
-            if np.size(episode_start) != n_envs:
-                raise ValueError(
-                    f"episode_start must have one entry per env, shape ({n_envs},), got shape {np.shape(episode_start)}: "
-                    "pass the dones of the previous step (all True at the start)."
-                )
-            history = reset_history(history, episode_start)
+            history = reset_history(history, check_episode_start(episode_start, n_envs))
+        observations = obs_tensor.cpu().numpy()
+        problem = None if self.allow_non_finite else non_finite_message(observations)
+        if problem is not None:
+            raise ValueError(
+                f"predict() got a {problem}: one bad value would spread over the next {self.history_length} steps of "
+                "the window. Fix the sensor or the wrapper that produces it (SB3's VecCheckNan finds where), or build "
+                "the model with allow_non_finite=True if NaN are meant."
+            )
         scaled_actions = self.act(obs_tensor, history, deterministic)
         actions = self.unscale_action(scaled_actions)
-        next_state = push_history(history, obs_tensor.cpu().numpy(), scaled_actions)
+        next_state = push_history(history, observations, scaled_actions)
         if not vectorized_env:
             actions = actions.squeeze(axis=0)
         return actions, next_state
@@ -477,7 +536,7 @@ class MultiViewBasePolicy(BasePolicy):
             self.critic.train(mode)
         else:
             # SB3's loop switches modes twice per env step, and nn.Module.train walks the module tree each time:
-            # with no train() override anywhere, setting the flags directly is the same and cheaper
+            # with no train() override anywhere, setting each module's flag from a flat list is the same and cheaper
             for module in self._mode_modules:
-                module.__dict__["training"] = mode
+                module.training = mode
         self.training = mode

@@ -11,6 +11,8 @@ from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_mvrl.common.checks import UnsupportedSpaceError
+
 VIEWS = ("history", "present", "future")
 
 
@@ -200,25 +202,26 @@ class UnitScale(RunningMoments):
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
     """
-    Raise a ``ValueError`` that names the fix when the spaces do not suit ``MlpMultiViewPolicy``.
+    Raise an :class:`UnsupportedSpaceError` (a ``ValueError`` and an ``AssertionError``) that names the fix when the
+    spaces do not suit ``MlpMultiViewPolicy``.
 
     :param observation_space: the env's observation space
     :param action_space: the env's action space
     """
     if not isinstance(action_space, spaces.Box):
-        raise ValueError(
+        raise UnsupportedSpaceError(
             f"The multi-view policies need a continuous (Box) action space, got {action_space}. "
             "For discrete actions use DQN or QR-DQN."
         )
     if isinstance(observation_space, spaces.Dict):
-        raise ValueError(
+        raise UnsupportedSpaceError(
             "MlpMultiViewPolicy takes flat vector observations, got a Dict observation space. "
             "Wrap the env in gymnasium.wrappers.FlattenObservation."
         )
     if not isinstance(observation_space, spaces.Box):
-        raise ValueError(f"MlpMultiViewPolicy takes a Box observation space, got {observation_space}.")
+        raise UnsupportedSpaceError(f"MlpMultiViewPolicy takes a Box observation space, got {observation_space}.")
     if is_image_space(observation_space, check_channels=False) or len(observation_space.shape) != 1:
-        raise ValueError(
+        raise UnsupportedSpaceError(
             f"MlpMultiViewPolicy takes 1-D vector observations, got shape {observation_space.shape}. "
             "Images are not supported; flatten other observations with gymnasium.wrappers.FlattenObservation."
         )

@@ -160,8 +160,10 @@ def _acting_copy(policy: BasePolicy) -> BasePolicy:
 
     def full_copy() -> BasePolicy:
         # Rebuilt as SB3's load does, not deep-copied: a stochastic actor keeps its last action distribution, whose
-        # tensors cannot be copied
-        duplicate = type(policy)(**policy._get_constructor_parameters())
+        # tensors cannot be copied. A deprecated option warned when the model was built or loaded: not again here
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            duplicate = type(policy)(**policy._get_constructor_parameters())
         duplicate.load_state_dict(policy.state_dict())
         duplicate = duplicate.to("cpu")
         duplicate.set_training_mode(False)

@@ -104,9 +104,18 @@ class PolicyRunner:
         ``history_length``, ``observation_shape`` and ``action_dim`` (``sb3_mvrl.export.load_program`` returns one)
     :param n_envs: number of envs stepped together (the leading dimension of every observation)
     :param providers: onnxruntime execution providers, when ``model`` is a path (default: the CPU)
+    :param allow_non_finite: let NaN and infinite observations into the windows instead of raising, as the model's
+        ``allow_non_finite`` does for ``predict`` (the backends then differ: onnxruntime's GRU returns numbers for NaN)
     """
 
-    def __init__(self, model: "str | os.PathLike[str] | Any", n_envs: int = 1, providers: list[str] | None = None):
+    def __init__(
+        self,
+        model: "str | os.PathLike[str] | Any",
+        n_envs: int = 1,
+        providers: list[str] | None = None,
+        allow_non_finite: bool = False,
+    ):
+        self.allow_non_finite = allow_non_finite
         if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs must be a positive int, got {n_envs!r}.")
         if isinstance(model, (str, os.PathLike)) or hasattr(model, "get_inputs"):
@@ -147,20 +156,28 @@ class PolicyRunner:
         self._mask[starts] = 0.0
 
     def _check_episode_start(self, episode_start: Any) -> np.ndarray:
+        # The rule of sb3_mvrl.common.history.check_episode_start, written again so that this module needs numpy only
         starts = np.asarray(episode_start)
         if starts.size != self.n_envs:
+            other = f", or create the runner with n_envs={starts.size}" if starts.size > 0 else ""
             raise ValueError(
                 f"episode_start must have one entry per env, shape ({self.n_envs},), got shape {starts.shape}: pass the "
-                f"dones of the previous step (all True at the start), or create the runner with n_envs={starts.size}."
+                f"dones of the previous step (all True at the start){other}."
+            )
+        numeric = np.issubdtype(starts.dtype, np.number) and np.isin(starts, (0, 1)).all()
+        if starts.dtype != np.bool_ and not numeric:
+            raise ValueError(
+                f"episode_start must be booleans (or numbers that are exactly 0 or 1), got {starts.reshape(-1).tolist()!r}: "
+                "pass the dones of the previous step, e.g. np.array([True, False])."
             )
         return starts.reshape(self.n_envs).astype(bool)
 
     def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
         obs = np.asarray(observation, dtype=np.float32)
         if obs.shape == (self.n_envs, *self.observation_shape):
-            return obs, True
+            return self._check_finite(obs), True
         if self.n_envs == 1 and obs.shape == self.observation_shape:
-            return obs[None], False
+            return self._check_finite(obs[None]), False
         single = f" (or {self.observation_shape} for a single env)" if self.n_envs == 1 else ""
         hint = (
             f"create the runner with n_envs={obs.shape[0]}"
@@ -172,13 +189,28 @@ class PolicyRunner:
             f"got {obs.shape}: {hint}."
         )
 
+    def _check_finite(self, obs: np.ndarray) -> np.ndarray:
+        # As predict(): one bad value would spread over a whole window (onnxruntime's GRU even turns NaN into numbers)
+        finite = np.isfinite(obs).reshape(obs.shape[0], -1)
+        if self.allow_non_finite or finite.all():
+            return obs
+        parts = [
+            f"env {env}, dimensions {np.flatnonzero(~finite[env]).tolist()}" for env in np.flatnonzero(~finite.all(axis=1))
+        ]
+        raise ValueError(
+            f"non-finite observation (NaN or infinity) in {'; '.join(parts)}: one bad value would spread over the "
+            "next steps of the window. Fix the sensor or the wrapper that produces it, or create the runner with "
+            "allow_non_finite=True if NaN are meant."
+        )
+
     def step(self, observation: np.ndarray, episode_start: np.ndarray | None = None) -> np.ndarray:
         """
         The actions for the current observations; the windows then end at this step.
 
         :param observation: ``(n_envs, *obs_shape)``, as the VecEnv returns it (raw: normalization, if the model was
             trained with VecNormalize, is part of the export); ``obs_shape`` alone when ``n_envs`` is 1
-        :param episode_start: ``(n_envs,)`` booleans: where true, the env's window is cleared before acting (the dones
+        :param episode_start: ``(n_envs,)`` booleans (or numbers exactly 0 or 1): where true, the env's window is
+            cleared before acting (the dones
             of the previous step; all True at the start of the first episode, or call :meth:`reset`). None: no env
             starts an episode
         :return: ``(n_envs, action_dim)`` actions in the env's bounds (``(action_dim,)`` for an observation without

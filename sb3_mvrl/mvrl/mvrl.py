@@ -13,10 +13,13 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_mvrl.common.buffers import MultiViewReplayBuffer, MultiViewReplayBufferSamples
 from sb3_mvrl.common.checks import check_non_negative
+from sb3_mvrl.common.deprecation import warn_deprecated
 from sb3_mvrl.common.off_policy import Losses, MultiViewOffPolicyAlgorithm
 from sb3_mvrl.mvrl.policies import MlpMultiViewPolicy, MultiViewActor, MultiViewPolicy
 
 SelfMVRL = TypeVar("SelfMVRL", bound="MVRL")
+# The standard deviation of the exploration noise that action_noise=None stands for
+DEFAULT_EXPLORATION_NOISE = 0.1
 
 
 class MVRL(MultiViewOffPolicyAlgorithm):
@@ -30,11 +33,18 @@ class MVRL(MultiViewOffPolicyAlgorithm):
     for sequential decision-making with insufficient state information", IJMLC 2024.
 
     Defaults follow the paper where they make sense: ``history_length=15``, ``tau=0.02``, target policy noise
-    0.2 clipped at 0.5, policy delay 2, batch size 256, and Gaussian exploration noise of standard deviation
-    ``exploration_noise=0.1`` when no ``action_noise`` is given, and one learning rate of 3e-4 for the whole
-    policy. A faster rate for the heads with a slower history encoder (``history_learning_rate``, the policy's
-    ``history_gain``) narrows the gap to TD3 on fully observed tasks but costs more on partially observed ones
-    (docs/design.md), so it is an option, not the default.
+    0.2 clipped at 0.5, policy delay 2, batch size 256, Gaussian exploration noise of standard deviation 0.1 when no
+    ``action_noise`` is given, and one learning rate of 3e-4 for the whole policy. A faster rate for the heads with a
+    slower history encoder (``history_learning_rate``) narrows the gap to TD3 on fully observed tasks but costs more on
+    partially observed ones (docs/design.md), so it is an option, not the default.
+
+    Unlike SB3's TD3, where ``action_noise=None`` means no noise, ``action_noise=None`` here means the paper's
+    exploration: ``NormalActionNoise`` of mean 0 and standard deviation 0.1 on every dimension of the action scaled to
+    [-1, 1], drawn anew at each step (for each env: SB3 wraps it in a ``VectorizedActionNoise`` when there are several),
+    the noisy action clipped to [-1, 1]. As in SB3 it is added to every action of training, the random ones of the
+    ``learning_starts`` steps too, and never in ``predict``; it is rebuilt on ``load``. Any other noise is passed as
+    ``action_noise``, e.g.
+    ``NormalActionNoise(mean=np.zeros(shape), sigma=0.2 * np.ones(shape))`` with ``shape`` the action space's.
 
     Clustering is off by default: with it the return was 13% lower over four tuning seeds of
     HalfCheetahNoVel-v5 and level on PendulumNoVel-v1 (docs/design.md). ``cluster_sample_ratio > 0`` turns it
@@ -47,7 +57,8 @@ class MVRL(MultiViewOffPolicyAlgorithm):
     6% of the updates at 100k steps, 19% after 500k, 15% on average up to 1M. Mixing the cluster-balanced
     share into every batch gives the same expected share (``cluster_sample_ratio=0.15``, the paper's setting)
     without storing any transition twice and with a steadier mix from update to update. ``batch_size_growth=True``
-    adds the paper's batch growth: ``batch_size * (k + 8) / 8`` after k clusterings, capped at 4 * ``batch_size``.
+    (deprecated: never run) adds the paper's batch growth: ``batch_size * (k + 8) / 8`` after k clusterings, capped at
+    4 * ``batch_size``.
 
     :param policy: The policy model to use (``"MlpMultiViewPolicy"`` or a ``MultiViewPolicy`` subclass)
     :param env: The environment to learn from (if registered in Gym, can be str)
@@ -65,11 +76,16 @@ class MVRL(MultiViewOffPolicyAlgorithm):
     :param train_freq: Update the model every ``train_freq`` steps, or a tuple like ``(5, "step")``
         or ``(2, "episode")``
     :param gradient_steps: How many gradient steps to do after each rollout (-1: as many as env steps)
-    :param action_noise: the exploration noise; None means Gaussian noise of std ``exploration_noise``
-    :param exploration_noise: standard deviation of the default Gaussian exploration noise (0 turns it off)
+    :param action_noise: the exploration noise; None (the default) means Gaussian noise of standard deviation 0.1
+        (``exploration_noise``) on the scaled action, not SB3's no noise (see above)
+    :param exploration_noise: deprecated, removed in sb3_mvrl 0.2.0 (pass ``action_noise`` instead): the standard
+        deviation of the noise that ``action_noise=None`` stands for (0 turns it off)
     :param replay_buffer_class: a ``MultiViewReplayBuffer`` subclass (default: ``MultiViewReplayBuffer``)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
     :param optimize_memory_usage: not supported (the buffer already stores each transition once)
+    :param n_steps: n-step returns for the critic's target, as SB3's ``n_steps`` (1: the one-step target); the target
+        reads the window that ends at step t+n-1 and stops at an episode end, and the future head keeps its one-step
+        targets
     :param history_length: number of past (observation, action) pairs the policy sees
     :param policy_delay: the actor and the targets are updated once every ``policy_delay`` critic updates
     :param target_policy_noise: Standard deviation of Gaussian noise added to target policy (smoothing noise)
@@ -79,9 +95,13 @@ class MVRL(MultiViewOffPolicyAlgorithm):
     :param cluster_freq: environment steps between two clusterings of the replay buffer
     :param cluster_sample_ratio: share of each batch drawn evenly across clusters (0, the default: no clustering;
         0.15: the paper's setting)
-    :param batch_size_growth: grow the batch size after each clustering, as in the paper
+    :param batch_size_growth: grow the batch size after each clustering, as in the paper; deprecated (never run),
+        removed in sb3_mvrl 0.2.0
     :param clustering_kwargs: keyword arguments for ``MultiViewKMeans`` (``n_init``, ``max_fit_samples``, ...)
     :param stats_window_size: Window size for the rollout logging
+    :param allow_non_finite: let NaN and infinite observations, rewards and actions into the windows and the replay
+        buffer instead of stopping ``learn()`` and ``predict()`` with an error (for observations that carry NaN on
+        purpose); a NaN then stays in each window that holds it until the window is cleared or the step leaves it
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation (``net_arch``,
         ``views``, ``history_hidden_size``, ``history_chunk_size``, ``share_features_extractor``, ...)
@@ -110,10 +130,11 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
         action_noise: ActionNoise | None = None,
-        exploration_noise: float = 0.1,
+        exploration_noise: float = DEFAULT_EXPLORATION_NOISE,
         replay_buffer_class: type[MultiViewReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
+        n_steps: int = 1,
         history_length: int = 15,
         policy_delay: int = 2,
         target_policy_noise: float = 0.2,
@@ -125,6 +146,7 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         batch_size_growth: bool = False,
         clustering_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
+        allow_non_finite: bool = False,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -148,6 +170,7 @@ class MVRL(MultiViewOffPolicyAlgorithm):
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
             history_length=history_length,
             future_coef=future_coef,
             n_clusters=n_clusters,
@@ -156,6 +179,7 @@ class MVRL(MultiViewOffPolicyAlgorithm):
             batch_size_growth=batch_size_growth,
             clustering_kwargs=clustering_kwargs,
             stats_window_size=stats_window_size,
+            allow_non_finite=allow_non_finite,
             tensorboard_log=tensorboard_log,
             policy_kwargs=policy_kwargs,
             verbose=verbose,
@@ -179,6 +203,14 @@ class MVRL(MultiViewOffPolicyAlgorithm):
             target_policy_noise=self.target_policy_noise,
             target_noise_clip=self.target_noise_clip,
         )
+        if self.exploration_noise != DEFAULT_EXPLORATION_NOISE:
+            warn_deprecated(
+                "exploration_noise",
+                self.exploration_noise,
+                "Pass action_noise=NormalActionNoise(mean=np.zeros(shape), sigma=std * np.ones(shape)) instead, with "
+                "shape the action space's (std 0: no noise); action_noise=None keeps Gaussian noise of standard "
+                "deviation 0.1.",
+            )
         if self.policy_delay < 1:
             raise ValueError(f"policy_delay must be at least 1, got {self.policy_delay}.")
 
@@ -186,9 +218,10 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         super()._setup_model()
         if self._default_action_noise:
             assert isinstance(self.action_space, spaces.Box)
-            action_dim = int(np.prod(self.action_space.shape))
-            sigma = self.exploration_noise * np.ones(action_dim)
-            self.action_noise = NormalActionNoise(np.zeros(action_dim), sigma) if self.exploration_noise > 0 else None
+            # The action space's own shape, so that the noise adds to (n_envs, *shape) actions of any Box
+            shape = self.action_space.shape
+            sigma = self.exploration_noise * np.ones(shape)
+            self.action_noise = NormalActionNoise(np.zeros(shape), sigma) if self.exploration_noise > 0 else None
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
@@ -207,10 +240,9 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         """
         features, future_targets = self._critic_step(data, self._target_q_values(data), losses)
         if self._n_updates % self.policy_delay == 0:
-            self._actor_step(data, features, future_targets, losses)
-            with th.no_grad():
-                # SB3's polyak_update in one multi-tensor call: target += tau * (online - target)
-                th._foreach_lerp_(self._target_parameters, self._online_parameters, self.tau)
+            actor_features = self._actor_features(data, features)
+            self._actor_step(actor_features, self._actor_loss(features, actor_features), future_targets, losses)
+            self._polyak_update()
 
     def _target_q_values(self, data: MultiViewReplayBufferSamples) -> th.Tensor:
         """
@@ -219,7 +251,7 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         :param data: the batch
         :return: (batch, 1) target Q-values, without gradient
         """
-        following = self._next_inputs(data)
+        following, rewards, dones, discounts = self._bootstrap(data)
         with th.no_grad():
             next_features = self.critic_target.features_extractor(*following)
             shared = self.actor.features_extractor is None
@@ -231,16 +263,14 @@ class MVRL(MultiViewOffPolicyAlgorithm):
             )
             next_actions = (self.actor_target(next_actor_features) + noise).clamp(-1, 1)
             next_q_values = self._min_target_q(next_features, next_actions)
-            return data.rewards + (1 - data.dones) * self.gamma * next_q_values
+            return rewards + (1 - dones) * discounts * next_q_values
 
-    def _actor_loss(self, critic_features: th.Tensor, actor_features: th.Tensor, losses: Losses, **kwargs: Any) -> th.Tensor:
+    def _actor_loss(self, critic_features: th.Tensor, actor_features: th.Tensor) -> th.Tensor:
         """
         TD3's actor loss: minus the first Q-network's value of the actor's action.
 
         :param critic_features: the critic encoder's features, detached
         :param actor_features: the features the actor acts on
-        :param losses: where the detached losses go
-        :param kwargs: unused
         :return: the loss
         """
         return -self.critic.q1_forward(critic_features, self.actor(actor_features)).mean()
@@ -295,8 +325,9 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         :param custom_objects: objects to replace upon loading, as in SB3
         :param print_system_info: print system info from the saved model and the current system
         :param force_reset: force a call to ``reset()`` before training
-        :param kwargs: extra arguments to change the model when loading. ``cluster_sample_ratio`` and
-            ``exploration_noise`` apply to the loaded model as they would at construction; ``history_length``, which
+        :param kwargs: extra arguments to change the model when loading. ``cluster_sample_ratio``, ``action_noise``
+            and the deprecated ``exploration_noise`` apply to the loaded model as they would at construction;
+            ``history_length``, which
             the saved networks are built for, raises a ``ValueError`` if it differs from the saved one
         :return: the new model
         """

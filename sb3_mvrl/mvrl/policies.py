@@ -84,14 +84,23 @@ class MultiViewPolicy(MultiViewBasePolicy):
 
     actor: MultiViewActor
     actor_target: MultiViewActor
+    _exploration = "its actor is deterministic and explores with action noise"
 
-    def _build_actor(self, net_arch: list[int]) -> None:
-        def make_actor() -> MultiViewActor:
-            extractor = self.make_actor_extractor()
-            features_dim = self.critic.features_extractor.features_dim
-            return MultiViewActor(features_dim, self.action_dim, net_arch, self.activation_fn, extractor)
+    def make_actor(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewActor:
+        """
+        A new actor, as SB3's ``TD3Policy.make_actor``: the actor and its target are each made by it.
 
-        self.actor, self.actor_target = make_actor(), make_actor()
+        :param features_extractor: its own encoder; None: as :meth:`make_actor_extractor` decides (a new one, or none
+            when it reads the critic's)
+        :return: the actor
+        """
+        if features_extractor is None:
+            features_extractor = self.make_actor_extractor()
+        features_dim = self.critic.features_extractor.features_dim
+        return MultiViewActor(features_dim, features_extractor=features_extractor, **self.actor_kwargs)
+
+    def _build_actor(self) -> None:
+        self.actor, self.actor_target = self.make_actor(), self.make_actor()
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.actor_target.train(False)
 

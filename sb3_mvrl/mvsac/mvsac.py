@@ -10,6 +10,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_mvrl.common.buffers import MultiViewReplayBuffer, MultiViewReplayBufferSamples
+from sb3_mvrl.common.checks import check_use_sde
 from sb3_mvrl.common.off_policy import Losses, MultiViewOffPolicyAlgorithm
 from sb3_mvrl.mvsac.policies import MlpMultiViewPolicy, MultiViewGaussianActor, MultiViewSACPolicy
 
@@ -95,6 +96,9 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
     :param replay_buffer_class: a ``MultiViewReplayBuffer`` subclass (default: ``MultiViewReplayBuffer``)
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation
     :param optimize_memory_usage: not supported (the buffer already stores each transition once)
+    :param n_steps: n-step returns for the critic's target, as SB3's ``n_steps`` (1: the one-step target); the target
+        reads the window that ends at step t+n-1 and stops at an episode end, and the future head keeps its one-step
+        targets
     :param ent_coef: Entropy regularization coefficient (the inverse of the reward scale in the original SAC paper):
         ``"auto"`` learns it starting from 1, ``"auto_0.1"`` learns it starting from 0.1, a float fixes it
     :param target_update_interval: update the target networks every ``target_update_interval`` gradient steps,
@@ -107,9 +111,13 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
     :param cluster_freq: environment steps between two clusterings of the replay buffer
     :param cluster_sample_ratio: share of each batch drawn evenly across clusters (0, the default: no clustering;
         0.15: the paper's setting)
-    :param batch_size_growth: grow the batch size after each clustering, as in the paper
+    :param batch_size_growth: grow the batch size after each clustering, as in the paper; deprecated (never run),
+        removed in sb3_mvrl 0.2.0
     :param clustering_kwargs: keyword arguments for ``MultiViewKMeans`` (``n_init``, ``max_fit_samples``, ...)
     :param stats_window_size: Window size for the rollout logging
+    :param allow_non_finite: let NaN and infinite observations, rewards and actions into the windows and the replay
+        buffer instead of stopping ``learn()`` and ``predict()`` with an error (for observations that carry NaN on
+        purpose); a NaN then stays in each window that holds it until the window is cleared or the step leaves it
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation (``net_arch``,
         ``views``, ``history_hidden_size``, ``history_unit_scale``, ``share_features_extractor``, ...)
@@ -141,6 +149,7 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         replay_buffer_class: type[MultiViewReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
+        n_steps: int = 1,
         ent_coef: str | float = "auto",
         target_update_interval: int = 1,
         target_entropy: str | float = "auto",
@@ -153,6 +162,7 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         batch_size_growth: bool = False,
         clustering_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
+        allow_non_finite: bool = False,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -176,6 +186,7 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
             history_length=history_length,
             future_coef=future_coef,
             n_clusters=n_clusters,
@@ -184,6 +195,7 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
             batch_size_growth=batch_size_growth,
             clustering_kwargs=clustering_kwargs,
             stats_window_size=stats_window_size,
+            allow_non_finite=allow_non_finite,
             tensorboard_log=tensorboard_log,
             policy_kwargs=policy_kwargs,
             verbose=verbose,
@@ -202,10 +214,7 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
 
     def _check_params(self) -> None:
         super()._check_params()
-        if self.use_sde:
-            raise ValueError(
-                "MVSAC does not support gSDE (use_sde=True): its actor explores by sampling its Gaussian. Pass use_sde=False."
-            )
+        check_use_sde(self.use_sde, "MVSAC", MultiViewSACPolicy._exploration)
         initial_ent_coef(self.ent_coef)
         target_entropy = self.target_entropy
         is_number = isinstance(target_entropy, numbers.Real) and not isinstance(target_entropy, bool)
@@ -242,9 +251,10 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
 
     def _train_step(self, data: MultiViewReplayBufferSamples, losses: Losses) -> None:
         """
-        SAC's gradient step on multi-view features: the critics with the future head's auxiliary loss, the actor, the
-        entropy coefficient, and the Polyak update of the critics' targets every ``target_update_interval`` steps.
-        The entropy coefficient of this step is the one before its update, in the target and the actor loss alike.
+        SAC's gradient step on multi-view features: the critics with the future head's auxiliary loss, the entropy
+        coefficient and the actor on one sample of the actor's actions, and the Polyak update of the critics' targets
+        every ``target_update_interval`` steps. The entropy coefficient of this step is the one before its update, in
+        the target and the actor loss alike.
 
         :param data: the batch
         :param losses: where the detached losses go
@@ -252,11 +262,14 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         ent_coef = self.ent_coef_tensor if self.log_ent_coef is None else th.exp(self.log_ent_coef.detach())
         losses["ent_coef"].append(ent_coef.detach().reshape(()))
         features, future_targets = self._critic_step(data, self._target_q_values(data, ent_coef), losses)
-        self._actor_step(data, features, future_targets, losses, ent_coef=ent_coef)
+        actor_features = self._actor_features(data, features)
+        # As in SB3's SAC, the entropy coefficient's loss and the actor loss read the same sampled actions
+        actions_pi, log_prob = self.actor.action_log_prob(actor_features)
+        log_prob = log_prob.reshape(-1, 1)
+        self._entropy_step(log_prob, losses)
+        self._actor_step(actor_features, self._actor_loss(features, actions_pi, log_prob, ent_coef), future_targets, losses)
         if self._n_updates % self.target_update_interval == 0:
-            with th.no_grad():
-                # SB3's polyak_update in one multi-tensor call: target += tau * (online - target)
-                th._foreach_lerp_(self._target_parameters, self._online_parameters, self.tau)
+            self._polyak_update()
 
     def _target_q_values(self, data: MultiViewReplayBufferSamples, ent_coef: th.Tensor) -> th.Tensor:
         """
@@ -267,37 +280,45 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         :param ent_coef: the entropy coefficient of this step
         :return: (batch, 1) target Q-values, without gradient
         """
-        following = self._next_inputs(data)
+        following, rewards, dones, discounts = self._bootstrap(data)
         with th.no_grad():
             next_features = self.critic_target.features_extractor(*following)
             next_actions, next_log_prob = self.actor.action_log_prob(self.policy.actor_features(*following))
             next_q_values = self._min_target_q(next_features, next_actions) - ent_coef * next_log_prob.reshape(-1, 1)
-            return data.rewards + (1 - data.dones) * self.gamma * next_q_values
+            return rewards + (1 - dones) * discounts * next_q_values
 
     def _critic_loss(self, q_values: tuple[th.Tensor, ...], target_q_values: th.Tensor) -> th.Tensor:
         # SAC's: half the sum of the Q-networks' mean squared errors
         return 0.5 * super()._critic_loss(q_values, target_q_values)
 
-    def _actor_loss(self, critic_features: th.Tensor, actor_features: th.Tensor, losses: Losses, **kwargs: Any) -> th.Tensor:
+    def _entropy_step(self, log_prob: th.Tensor, losses: Losses) -> None:
         """
-        SAC's actor loss, ``ent_coef * log_prob - min_i Q_i``, and the step of the entropy coefficient on the same
-        sampled actions.
+        One gradient step of the learned entropy coefficient towards ``target_entropy`` (none for a fixed one), as SB3's
+        SAC takes it.
+
+        :param log_prob: (batch, 1) log-probabilities of the actor's sampled actions
+        :param losses: where the detached losses go
+        """
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            return
+        ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+        losses["ent_coef_loss"].append(ent_coef_loss.detach())
+        self.ent_coef_optimizer.zero_grad()
+        ent_coef_loss.backward()
+        self.ent_coef_optimizer.step()
+
+    def _actor_loss(
+        self, critic_features: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor
+    ) -> th.Tensor:
+        """
+        SAC's actor loss, ``ent_coef * log_prob - min_i Q_i``.
 
         :param critic_features: the critic encoder's features, detached
-        :param actor_features: the features the actor acts on
-        :param losses: where the detached losses go
-        :param kwargs: ``ent_coef``, the entropy coefficient of this step
+        :param actions_pi: the actor's sampled actions, with gradient
+        :param log_prob: (batch, 1) their log-probabilities, with gradient
+        :param ent_coef: the entropy coefficient of this step, before its update
         :return: the actor loss
         """
-        ent_coef = kwargs["ent_coef"]
-        actions_pi, log_prob = self.actor.action_log_prob(actor_features)
-        log_prob = log_prob.reshape(-1, 1)
-        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-            losses["ent_coef_loss"].append(ent_coef_loss.detach())
-            self.ent_coef_optimizer.zero_grad()
-            ent_coef_loss.backward()
-            self.ent_coef_optimizer.step()
         q_values_pi = th.cat(self.critic(critic_features, actions_pi), dim=1)
         min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
         return (ent_coef * log_prob - min_qf_pi).mean()

@@ -82,11 +82,20 @@ class MultiViewSACPolicy(MultiViewBasePolicy):
     """
 
     actor: MultiViewGaussianActor
+    _exploration = "its actor explores by sampling its Gaussian"
 
-    def _build_actor(self, net_arch: list[int]) -> None:
-        extractor = self.make_actor_extractor()
+    def make_actor(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewGaussianActor:
+        """
+        A new actor, as SB3's ``SACPolicy.make_actor``.
+
+        :param features_extractor: its own encoder; None: as :meth:`make_actor_extractor` decides (a new one, or none
+            when it reads the critic's)
+        :return: the actor
+        """
+        if features_extractor is None:
+            features_extractor = self.make_actor_extractor()
         features_dim = self.critic.features_extractor.features_dim
-        self.actor = MultiViewGaussianActor(features_dim, self.action_dim, net_arch, self.activation_fn, extractor)
+        return MultiViewGaussianActor(features_dim, features_extractor=features_extractor, **self.actor_kwargs)
 
     def _actor_action(self, features: th.Tensor, deterministic: bool) -> th.Tensor:
         return self.actor(features, deterministic=deterministic)

@@ -1,0 +1,240 @@
+"""
+The ``long`` section of docs/benchmarks.md: the ``long`` suite's runs at 1e6 steps (``benchmarks/run.py long``), per
+task beside the oracle, with the RL Zoo's TD3 figure as a reference line, the goals of the suite marked met or not,
+and the history GRU's input scale at each checkpoint. Written by ``python benchmarks/report.py long``.
+"""
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import report
+from report import Run, first_step_at, load_runs, mean_std, sort_names, summary
+
+# The RL Zoo's benchmark.md figures for TD3 at 1e6 steps: single runs on the v3 tasks. HalfCheetah's reward is the
+# same in v5; Hopper's and Walker2d's healthy reward changed, so those two lines are indicative only
+ZOO_TD3 = {"HalfCheetah": 9656.0, "Hopper": 3606.0, "Walker2d": 4718.0}
+ZOO_SAME_REWARD = ("HalfCheetah",)
+# Each task of the suite, the oracle's task, and the algorithms shown on it
+TASKS: dict[str, tuple[str, ...]] = {
+    "HalfCheetahNoVel-v5": ("mvrl", "td3_history", "mvsac", "oracle"),
+    "HopperNoVel-v5": ("mvrl", "oracle"),
+    "HalfCheetah-v5": ("mvrl_defaults", "mvrl", "oracle"),
+    "Walker2dFlicker-v5": ("mvrl", "oracle"),
+}
+# The shares of the oracle's mean final return whose first crossing the tables give
+SHARES = (0.5, 0.9)
+# How many times its value at the first checkpoint a scaled input RMS must reach to count as a stale scale
+STALE_FACTOR = 2.0
+
+
+@dataclass(frozen=True)
+class Goal:
+    """
+    One goal of the long suite: ``name`` on ``env`` reaches ``minimum`` times ``reference``'s mean final return (or
+    more than it, with ``strictly``), on the seeds that both have.
+
+    :param text: the goal, as the issue states it
+    :param env: the task
+    :param name: the algorithm judged
+    :param reference: the one it is judged against
+    :param minimum: the smallest ratio of mean final returns that meets it
+    :param seeds: the seeds it is judged on
+    :param strictly: above the reference, not at least ``minimum`` of it
+    """
+
+    text: str
+    env: str
+    name: str
+    reference: str
+    minimum: float
+    seeds: tuple[int, ...]
+    strictly: bool = False
+
+
+GOALS = (
+    Goal("MVRL ≥ 0.9× the oracle on HalfCheetahNoVel-v5", "HalfCheetahNoVel-v5", "mvrl", "oracle", 0.9, (1, 2)),
+    Goal("MVRL ≥ 0.9× the oracle on HopperNoVel-v5", "HopperNoVel-v5", "mvrl", "oracle", 0.9, (1, 2)),
+    Goal(
+        "MVRL at the class defaults within 10% of TD3 on HalfCheetah-v5",
+        "HalfCheetah-v5",
+        "mvrl_defaults",
+        "oracle",
+        0.9,
+        (1,),
+    ),
+    Goal("MVRL above td3_history on HalfCheetahNoVel-v5", "HalfCheetahNoVel-v5", "mvrl", "td3_history", 1.0, (1,), True),
+    Goal("MVSAC within 10% of MVRL on HalfCheetahNoVel-v5", "HalfCheetahNoVel-v5", "mvsac", "mvrl", 0.9, (1,)),
+)
+
+
+def oracle_runs(runs: list[Run], env: str) -> list[Run]:
+    """
+    :param runs: every run of the suite
+    :param env: a task
+    :return: the oracle's runs on its fully observed original (the task itself for an original)
+    """
+    original = report.base_env_id(env)
+    return [run for run in runs if run.name == "oracle" and run.record["env"] == original]
+
+
+def task_runs(runs: list[Run], env: str) -> dict[str, list[Run]]:
+    """
+    :param runs: every run of the suite
+    :param env: a task
+    :return: its runs by algorithm, the oracle's from the fully observed original
+    """
+    by_name: dict[str, list[Run]] = {}
+    for name in TASKS[env]:
+        chosen = oracle_runs(runs, env) if name == "oracle" else [r for r in runs if r.name == name and r.record["env"] == env]
+        if chosen:
+            by_name[name] = sorted(chosen, key=lambda run: run.record["seed"])
+    return by_name
+
+
+def zoo_reference(env: str) -> tuple[str, float] | None:
+    """
+    :param env: a task
+    :return: the RL Zoo's TD3 line for it, labelled with its caveats, or None
+    """
+    body = report.base_env_id(env).split("-")[0]
+    if body not in ZOO_TD3:
+        return None
+    caveat = "v3, one run" if body in ZOO_SAME_REWARD else "v3, one run, another reward: indicative"
+    return f"RL Zoo TD3 at 1e6 ({caveat})", ZOO_TD3[body]
+
+
+def task_table(by_name: dict[str, list[Run]]) -> list[str]:
+    """
+    :param by_name: one task's runs by algorithm
+    :return: Markdown rows: seeds, final and last-5 returns, share of the oracle, steps to each share, wall time
+    """
+    oracle = summary(by_name["oracle"])["final"] if "oracle" in by_name else None
+    shares = " | ".join(f"steps to {share:.0%} of the oracle" for share in SHARES)
+    lines = [f"| algorithm | seeds | final | last 5 | share of the oracle | {shares} | wall time (h) |"]
+    lines.append("|" + "---|" * (6 + len(SHARES)))
+    for name in sort_names(list(by_name)):
+        runs = by_name[name]
+        stats = summary(runs)
+        share = "" if oracle is None or name == "oracle" else f"{stats['final'] / oracle:.2f}"
+        steps = []
+        for fraction in SHARES:
+            if oracle is None:
+                steps.append("")
+                continue
+            reached = [first_step_at(run, fraction * oracle) for run in runs]
+            median = float(np.median(reached))
+            steps.append(
+                f"{median / 1e3:.0f}k ({sum(np.isfinite(reached))} of {len(runs)})"
+                if np.isfinite(median)
+                else f"not reached ({sum(np.isfinite(reached))} of {len(runs)})"
+            )
+        hours = ", ".join(f"{run.record['seconds'] / 3600:.1f}" for run in runs)
+        seeds = ", ".join(str(run.record["seed"]) for run in runs)
+        lines.append(
+            f"| {name} | {seeds} | {mean_std(stats['final'], stats['final_std'])} | "
+            f"{mean_std(stats['last5'], stats['last5_std'])} | {share} | {' | '.join(steps)} | {hours} |"
+        )
+    return lines
+
+
+def goal_line(goal: Goal, runs: list[Run]) -> str:
+    """
+    :param goal: a goal
+    :param runs: every run of the suite
+    :return: a Markdown bullet: met, not met, or waiting for the seeds it is judged on
+    """
+    by_name = task_runs(runs, goal.env)
+    seeds = {name: {run.record["seed"] for run in by_name.get(name, [])} for name in (goal.name, goal.reference)}
+    missing = {name: sorted(set(goal.seeds) - have) for name, have in seeds.items() if set(goal.seeds) - have}
+    if missing:
+        waiting = "; ".join(
+            f"{name} seed{'s' if len(left) > 1 else ''} {', '.join(map(str, left))}" for name, left in missing.items()
+        )
+        return f"- {goal.text}: **not judged yet** (waiting for {waiting})."
+
+    def mean_final(name: str) -> float:
+        return float(np.mean([run.returns[-1] for run in by_name[name] if run.record["seed"] in goal.seeds]))
+
+    ratio = mean_final(goal.name) / mean_final(goal.reference)
+    met = ratio > goal.minimum if goal.strictly else ratio >= goal.minimum
+    seeds_text = f"seed{'s' if len(goal.seeds) > 1 else ''} {', '.join(map(str, goal.seeds))}"
+    return (
+        f"- {goal.text}: **{'met' if met else 'not met'}**, {ratio:.3f}× on the mean final return of {seeds_text} "
+        f"({mean_final(goal.name):.1f} against {mean_final(goal.reference):.1f})."
+    )
+
+
+def scale_records(folder: Path) -> list[dict]:
+    """
+    :param folder: a run's results folder
+    :return: its ``history_input_scale.jsonl`` records (none for a model without a history GRU)
+    """
+    path = folder / "history_input_scale.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line] if path.is_file() else []
+
+
+def scale_line(label: str, records: list[dict]) -> str:
+    """
+    :param label: the run
+    :param records: its input-scale records, one per checkpoint
+    :return: a Markdown row: the largest scaled RMS (and its dimension) at the first, middle and last checkpoints, and
+        the first checkpoint at which some dimension's scaled RMS reached :data:`STALE_FACTOR` times its first value
+    """
+    scaled = np.array([record["scaled_rms"] for record in records])
+    steps = [record["step"] for record in records]
+    picks = sorted({0, len(records) // 2, len(records) - 1})
+    cells = [f"{scaled[i].max():.2f} (dim {int(scaled[i].argmax())}) at {steps[i] / 1e3:.0f}k" for i in picks]
+    grown = np.flatnonzero((scaled >= STALE_FACTOR * scaled[0]).any(axis=1))
+    stale = f"{steps[grown[0]] / 1e3:.0f}k" if len(grown) else "never"
+    return f"| {label} | {' / '.join(cells)} | {stale} |"
+
+
+def long_section(results: Path, docs: Path) -> str:
+    """
+    :param results: the ``long`` suite's results folder (``benchmarks/results/long``)
+    :param docs: where the learning-curve PNGs go
+    :return: the section's Markdown
+    """
+    runs = load_runs(results) if results.is_dir() else []
+    lines = [
+        "<!-- Written by benchmarks/report.py long from benchmarks/results/long/ alone: edit the script, not this. -->",
+        "",
+        "The `long` suite (`python benchmarks/run.py long`): the protocol of the `mujoco` suite at the budget users run, "
+        "1e6 steps, with the RL Zoo's deterministic evaluation of 10 episodes every 2e4 steps, one torch thread per run "
+        "and MVRL at the class defaults. Jobs resume from checkpoints across sittings (`resumed_at` in each `run.json`).",
+        "",
+        f"Runs finished: {len(runs)} of 14.",
+        "",
+        "Goals at 1e6 steps, each judged on the mean final return of the seeds named:",
+        "",
+        *(goal_line(goal, runs) for goal in GOALS),
+    ]
+    for env in TASKS:
+        by_name = task_runs(runs, env)
+        if not by_name:
+            lines += ["", f"### {env}", "", "No run finished yet."]
+            continue
+        image = docs / f"benchmarks_long_{env}.png"
+        report.plot_task(f"{env}, 1e6 steps", by_name, image, reference=zoo_reference(env))
+        lines += ["", f"### {env}", "", f"![{env} at 1e6 steps]({image.name})", "", *task_table(by_name)]
+        reference = zoo_reference(env)
+        if reference is not None:
+            lines += ["", f"The dashed line: {reference[0]}, {reference[1]:.0f}; a reference line, not a baseline."]
+    scaled = [(folder, scale_records(folder)) for folder in sorted(results.glob("*/*")) if scale_records(folder)]
+    if scaled:
+        lines += [
+            "",
+            "### The history GRU's input scale",
+            "",
+            "At each checkpoint (every 5e4 steps) the RMS per observed dimension of the GRU's scaled input over the newest "
+            "1e4 transitions. A scale fitted on the exploration steps goes stale when the agent later reaches faster "
+            f"states: the largest scaled RMS then grows. Stale: some dimension at {STALE_FACTOR:g}× its value at the "
+            "first checkpoint.",
+            "",
+            "| run | largest scaled RMS: first / middle / last checkpoint | stale from |",
+            "|---|---|---|",
+            *(scale_line(f"{folder.parent.name} {folder.name}", records) for folder, records in scaled),
+        ]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,96 @@
+"""The long suite's section of docs/benchmarks.md: tables, goals and input-scale records from made-up runs."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCHMARKS))
+import report_long  # noqa: E402
+import run  # noqa: E402
+
+
+def fake_long_run(results: Path, name: str, env: str, seed: int, returns: list[float], seconds: float = 7200.0) -> Path:
+    """A results folder of the long suite, as run.py writes it, evaluations every 2e4 steps."""
+    out = results / name / f"{env}_{seed}"
+    out.mkdir(parents=True)
+    timesteps = np.arange(1, len(returns) + 1) * 20_000
+    np.savez(out / "evaluations.npz", timesteps=timesteps, results=np.repeat(np.array(returns)[:, None], 10, axis=1))
+    algo = "td3" if name == "oracle" else ("mvrl" if name.startswith("mvrl") else name)
+    record = {"algo": algo, "name": name, "env": env, "seed": seed, "steps": int(timesteps[-1]), "hyperparams": {}}
+    record.update(seconds=seconds, threads=1, resumed_at=[500_000], commit="abc1234", machine="x86_64 test")
+    (out / "run.json").write_text(json.dumps(record))
+    return out
+
+
+def test_the_suite_lists_its_jobs_in_the_issue_order():
+    jobs = run.suite_jobs("long")
+    names = [(job.name or job.algo, job.env, job.seed) for job in jobs]
+    assert names[:4] == [
+        ("mvrl", "HalfCheetahNoVel-v5", 1),
+        ("oracle", "HalfCheetah-v5", 1),
+        ("mvrl", "HopperNoVel-v5", 1),
+        ("oracle", "Hopper-v5", 1),
+    ]
+    assert len(jobs) == 14 and [job.seed for job in jobs].index(2) == 10
+    assert all(job.steps == 1_000_000 and job.eval_freq == 20_000 and job.suite == "long" for job in jobs)
+    # The class defaults on HalfCheetah-v5, whatever mvrl.yml's entry for it sets
+    defaults = next(job for job in jobs if job.name == "mvrl_defaults")
+    assert defaults.env == "HalfCheetah-v5" and defaults.hyperparams["policy_kwargs"]["history_scale_fixed"] is True
+    assert next(job for job in jobs if job.name == "" and job.env == "HalfCheetah-v5").hyperparams == {}
+
+
+def test_goals_wait_for_their_seeds_then_are_judged(tmp_path: Path):
+    results, docs = tmp_path / "long", tmp_path / "docs"
+    docs.mkdir()
+    curve = list(np.linspace(100, 1000, 50))
+    fake_long_run(results, "mvrl", "HalfCheetahNoVel-v5", 1, [0.95 * value for value in curve])
+    fake_long_run(results, "oracle", "HalfCheetah-v5", 1, curve)
+    fake_long_run(results, "td3_history", "HalfCheetahNoVel-v5", 1, [0.5 * value for value in curve])
+    fake_long_run(results, "mvsac", "HalfCheetahNoVel-v5", 1, [0.8 * value for value in curve])
+    section = report_long.long_section(results, docs)
+    assert "Runs finished: 4 of 14." in section
+    # Two seeds are needed for the first goal: seed 1 alone does not judge it
+    assert (
+        "- MVRL ≥ 0.9× the oracle on HalfCheetahNoVel-v5: **not judged yet** (waiting for mvrl seed 2; oracle seed 2)"
+        in section
+    )
+    assert (
+        "- MVRL above td3_history on HalfCheetahNoVel-v5: **met**, 1.900× on the mean final return of seed 1 (950.0" in section
+    )
+    # 0.8 / 0.95 = 0.842 of MVRL: below the 0.9 the goal asks for
+    assert "- MVSAC within 10% of MVRL on HalfCheetahNoVel-v5: **not met**, 0.842×" in section
+    # The task's table: the share of the oracle, the steps to 50% and 90% of its final return (500 and 900)
+    row = next(line for line in section.splitlines() if line.startswith("| mvrl | 1 |"))
+    first_50, first_90 = (20_000 * (np.flatnonzero(0.95 * np.array(curve) >= share)[0] + 1) for share in (500, 900))
+    assert (first_50, first_90) == (500_000, 960_000)
+    assert "| 0.95 | 500k (1 of 1) | 960k (1 of 1) | 2.0 |" in row
+    assert "not reached (0 of 1)" in next(line for line in section.splitlines() if line.startswith("| td3_history |"))
+    assert (docs / "benchmarks_long_HalfCheetahNoVel-v5.png").is_file()
+    assert "RL Zoo TD3 at 1e6 (v3, one run), 9656" in section
+    assert "### HopperNoVel-v5\n\nNo run finished yet." in section
+    # The second seeds: the goal is judged on the mean of both
+    fake_long_run(results, "mvrl", "HalfCheetahNoVel-v5", 2, [0.8 * value for value in curve])
+    fake_long_run(results, "oracle", "HalfCheetah-v5", 2, curve)
+    section = report_long.long_section(results, docs)
+    assert "- MVRL ≥ 0.9× the oracle on HalfCheetahNoVel-v5: **met**, 0.875×" not in section
+    assert (
+        "- MVRL ≥ 0.9× the oracle on HalfCheetahNoVel-v5: **not met**, 0.875× on the mean final return of seeds 1, 2"
+        in section
+    )
+
+
+def test_the_input_scale_table_says_when_the_scale_went_stale(tmp_path: Path):
+    results = tmp_path / "long"
+    out = fake_long_run(results, "mvrl", "HalfCheetahNoVel-v5", 1, [1.0] * 50)
+    records = [
+        {"step": 50_000 * (i + 1), "scaled_rms": [1.0, 1.5 + 0.1 * i], "raw_rms": [1.0, 3.0], "divisor": [1, 2]}
+        for i in range(20)
+    ]
+    (out / "history_input_scale.jsonl").write_text("".join(json.dumps(record) + "\n" for record in records))
+    section = report_long.long_section(results, tmp_path)
+    row = next(line for line in section.splitlines() if line.startswith("| mvrl HalfCheetahNoVel-v5_1 |"))
+    # 1.5 doubles to 3.0 at the 16th record (1.5 + 1.5), step 800k
+    assert row == "| mvrl HalfCheetahNoVel-v5_1 | 1.50 (dim 1) at 50k / 2.50 (dim 1) at 550k / 3.40 (dim 1) at 1000k | 800k |"
