@@ -1106,6 +1106,49 @@ def tuning_table(results: Path) -> str:
     return "\n".join(lines)
 
 
+# The n-step rule of docs/design.md: n_steps=3 replaces the default only if it is better by this share of the default's
+# |mean| (the mean over the seeds of the mean of the last 5 evaluations) and better on this many of the seeds
+NSTEP_MARGIN = 0.1
+NSTEP_MIN_WINS = 4
+NSTEP_SEEDS = (10, 11, 12, 13, 14)
+
+
+def nstep_verdict(results: Path) -> str:
+    """
+    The n-step measurement (``tuning/pendulum_nstep1`` against ``tuning/pendulum_nstep3``) and its rule's verdict.
+
+    :param results: the results root
+    :return: Markdown for docs/design.md's ``nstep`` markers
+    """
+    runs = {n: {r.record["seed"]: r for r in load_runs(results / "tuning") if r.name == f"pendulum_nstep{n}"} for n in (1, 3)}
+    missing = {n: sorted(set(NSTEP_SEEDS) - set(by_seed)) for n, by_seed in runs.items() if set(NSTEP_SEEDS) - set(by_seed)}
+    if missing:
+        waiting = "; ".join(f"n_steps={n} seeds {', '.join(map(str, seeds))}" for n, seeds in missing.items())
+        return f"Not judged yet: waiting for {waiting}."
+    last5 = {n: np.array([runs[n][seed].returns[-5:].mean() for seed in NSTEP_SEEDS]) for n in (1, 3)}
+    finals = {n: np.array([runs[n][seed].returns[-1] for seed in NSTEP_SEEDS]) for n in (1, 3)}
+    wins = int((last5[3] > last5[1]).sum())
+    better = last5[3].mean() > last5[1].mean() + NSTEP_MARGIN * abs(last5[1].mean())
+    verdict = (
+        "met: n_steps=3 would become the default" if better and wins >= NSTEP_MIN_WINS else "not met: the default stays 1"
+    )
+    commits = ", ".join(sorted({run.record["commit"] for by_seed in runs.values() for run in by_seed.values()}))
+    lines = [
+        "| n_steps | mean of the last 5 evaluations, per seed (10 to 14) | mean | final return, mean ± std |",
+        "|---|---|---|---|",
+    ]
+    for n in (1, 3):
+        per_seed = ", ".join(f"{value:.1f}" for value in last5[n])
+        lines.append(f"| {n} | {per_seed} | {last5[n].mean():.1f} | {mean_std(finals[n].mean(), spread(finals[n]))} |")
+    lines += [
+        "",
+        f"n_steps=3 against 1: {last5[3].mean() - last5[1].mean():+.1f} on the mean ({NSTEP_MARGIN:.0%} of |mean| is "
+        f"{NSTEP_MARGIN * abs(last5[1].mean()):.1f}), higher on {wins} of {len(NSTEP_SEEDS)} seeds. The rule: **{verdict}**. "
+        f"Runs at {commits}, 30k steps, 1 torch thread each.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def replace_between(path: Path, marker: str, content: str) -> None:
     """
     Replace the text between ``<!-- marker:begin -->`` and ``<!-- marker:end -->`` in ``path``.
@@ -1131,6 +1174,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.report == "tuning":
         replace_between(args.docs / "design.md", "tuning", tuning_table(args.results))
+        replace_between(args.docs / "design.md", "nstep", nstep_verdict(args.results))
     elif args.report == "long":
         from report_long import long_section
 

@@ -4,6 +4,7 @@ import ast
 import inspect
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -814,3 +815,24 @@ def test_the_measured_throughput_is_on_the_page_beside_the_wall_times(tmp_path: 
     # Without measurements, no note
     (results / "throughput.jsonl").unlink()
     assert "measured side by side" not in report.benchmarks_page(results, tmp_path)
+
+
+def test_nstep_verdict_follows_the_rule_written_first(tmp_path: Path):
+    import report
+
+    assert report.nstep_verdict(tmp_path).startswith("Not judged yet: waiting for n_steps=1 seeds 10, 11, 12, 13, 14")
+    # n_steps=3 better by 15% of |mean| but on 3 seeds of 5 only: not met
+    for seed, (one, three) in zip(
+        range(10, 15), [(-200, -120), (-200, -130), (-200, -140), (-200, -210), (-200, -250)], strict=True
+    ):
+        fake_run(tmp_path, "tuning/pendulum_nstep1", "PendulumNoVel-v1", seed, [one] * 6, 30_000)
+        fake_run(tmp_path, "tuning/pendulum_nstep3", "PendulumNoVel-v1", seed, [three] * 6, 30_000)
+    verdict = report.nstep_verdict(tmp_path)
+    assert "| 3 | -120.0, -130.0, -140.0, -210.0, -250.0 | -170.0 |" in verdict
+    assert "+30.0 on the mean (10% of |mean| is 20.0), higher on 3 of 5 seeds" in verdict
+    assert "**not met: the default stays 1**" in verdict
+    # Better on 4 seeds and by more than 10%: met
+    out = tmp_path / "tuning" / "pendulum_nstep3" / "PendulumNoVel-v1_13"
+    shutil.rmtree(out)
+    fake_run(tmp_path, "tuning/pendulum_nstep3", "PendulumNoVel-v1", 13, [-150] * 6, 30_000)
+    assert "**met: n_steps=3 would become the default**" in report.nstep_verdict(tmp_path)
