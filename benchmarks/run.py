@@ -539,6 +539,7 @@ def run_job(
     root: Path | None = None,
     checkpoint_freq: int = 0,
     checkpoints: Path | None = None,
+    lock: int | None = None,
 ) -> JobResult:
     """
     Train one job through ``train.py``; on a Ray worker too, where nothing but the returned value comes back.
@@ -553,6 +554,8 @@ def run_job(
     :param root: the checkout to run (None: this one)
     :param checkpoint_freq: steps between two checkpoints (0: none; see :func:`checkpointing`)
     :param checkpoints: the root of the checkpoint folders, a path that this worker reaches (shared on a cluster)
+    :param lock: the descriptor of the job's claim (:func:`claim`), which ``train.py`` inherits: the claim then lasts
+        as long as the training does, even if this process is killed first
     :return: the record and the results files
     """
     root = root or ROOT
@@ -579,7 +582,10 @@ def run_job(
         *checkpoint_arguments,
     ]
     start = time.monotonic()
-    completed = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root)
+    passed = () if lock is None else (lock,)
+    completed = subprocess.run(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root, pass_fds=passed
+    )
     if completed.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{completed.stderr[-3000:]}")
     seconds = seconds_before + time.monotonic() - start
@@ -789,7 +795,8 @@ def run_local(
             if not claim(job, results):
                 print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
                 return True
-            result = run_job(job, logs, threads, checkpoint_freq=checkpoint_freq, checkpoints=checkpoints)
+            lock = _claims.get(results / job.folder / RUNNING)
+            result = run_job(job, logs, threads, checkpoint_freq=checkpoint_freq, checkpoints=checkpoints, lock=lock)
             finish(result, results, checkpoints)
         except Exception as error:
             # Any failure of one job is reported and counted; the other jobs go on

@@ -16,6 +16,7 @@ import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL
@@ -184,6 +185,10 @@ def test_train_py_resumes_with_vec_normalize(tmp_path: Path):
     resumed = _train(tmp_path, "second", "--checkpoint-freq", "300", "--checkpoint-dir", str(folder))
     assert list(resumed) == list(uninterrupted) == [100, 200, 300, 400, 500, 600]
     assert latest_checkpoint(folder).resumed_at() == [300]
+    # Killed after its final checkpoint, before its results were taken: run again, it trains no step and still leaves
+    # the whole run's evaluations
+    assert latest_checkpoint(folder).step == 600
+    assert list(_train(tmp_path, "again", "--checkpoint-freq", "300", "--checkpoint-dir", str(folder))) == list(uninterrupted)
     with pytest.raises(subprocess.CalledProcessError) as error:
         _train(tmp_path, "third", "--checkpoint-freq", "300")
     assert b"--checkpoint-dir" in error.value.stderr
@@ -288,3 +293,19 @@ def test_the_documented_resume_example_runs_and_resumes(tmp_path: Path, monkeypa
     assert namespace["model"].num_timesteps == 600
     assert namespace["eval_callback"].evaluations_timesteps == [200, 400, 600]
     assert latest_checkpoint("run/checkpoint").resumed_at() == [300]
+
+
+def test_a_buffer_saved_before_n_steps_existed_loads_and_samples(tmp_path: Path):
+    model = _model(_env())
+    model.learn(150)
+    buffer = model.replay_buffer
+    # As the class pickled it before: no n_steps, no gamma among its attributes
+    del buffer.n_steps, buffer.gamma
+    assert "n_steps" not in vars(buffer)
+    save_to_pkl(tmp_path / "old.pkl", buffer)
+    for n_steps in (1, 3):
+        loaded = MVRL("MlpMultiViewPolicy", _env(), n_steps=n_steps, **TINY)
+        loaded.load_replay_buffer(tmp_path / "old.pkl")
+        # The model's settings, as for cluster_sample_ratio
+        assert (loaded.replay_buffer.n_steps, loaded.replay_buffer.gamma) == (n_steps, loaded.gamma)
+        assert (loaded.replay_buffer.sample(8).last is None) is (n_steps == 1)

@@ -195,3 +195,12 @@ def test_the_n_step_target_bootstraps_after_the_segment(algo_class):
         th.testing.assert_close(target, data.returns + (1 - data.last.dones) * data.discounts * q)
     with pytest.raises(ValueError, match="n_steps must be a positive int"):
         algo_class("MlpMultiViewPolicy", "PendulumNoVel-v1", n_steps=0)
+
+
+def test_n_steps_reach_the_buffer_from_the_model_only():
+    with pytest.raises(ValueError, match=r"replay_buffer_kwargs\['n_steps'\]=3 differs from n_steps=1"):
+        MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", replay_buffer_kwargs={"n_steps": 3})
+    model = MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", n_steps=2, gamma=0.9, buffer_size=100)
+    assert (model.replay_buffer.n_steps, model.replay_buffer.gamma) == (2, 0.9)
+    # A one-step model builds its buffer exactly as before n_steps existed
+    assert "n_steps" not in MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", buffer_size=100).replay_buffer_kwargs

@@ -75,6 +75,10 @@ class MultiViewReplayBuffer(ReplayBuffer):
     :param gamma: the discount of the n-step returns
     """
 
+    # The values of a buffer pickled before n-step returns existed (unpickling skips __init__)
+    n_steps: int = 1
+    gamma: float = 0.99
+
     def __init__(
         self,
         buffer_size: int,
@@ -182,7 +186,7 @@ class MultiViewReplayBuffer(ReplayBuffer):
         :param env: VecNormalize wrapper whose statistics normalize observations and rewards, if any
         :return: the samples, as float32 tensors on the buffer's device (with the n-step fields when ``n_steps > 1``)
         """
-        samples = self._one_step_samples(batch_inds, env_indices, env)
+        samples = self.one_step_samples(batch_inds, env_indices, env)
         if self.n_steps == 1:
             return samples
         steps = self.n_step_segments(batch_inds, env_indices)
@@ -193,7 +197,7 @@ class MultiViewReplayBuffer(ReplayBuffer):
         discounted = np.where(in_segment, rewards * (self.gamma ** offsets.astype(np.float32)), 0.0).astype(np.float32)
         returns = discounted.sum(axis=1, keepdims=True, dtype=np.float32)
         discounts = (self.gamma ** steps.astype(np.float32)).reshape(-1, 1).astype(np.float32)
-        last = self._one_step_samples((batch_inds + steps - 1) % self.buffer_size, env_indices, env)
+        last = self.one_step_samples((batch_inds + steps - 1) % self.buffer_size, env_indices, env)
         return samples._replace(
             discounts=self.to_torch(discounts, copy=False), returns=self.to_torch(returns, copy=False), last=last
         )
@@ -217,9 +221,17 @@ class MultiViewReplayBuffer(ReplayBuffer):
         first_end = np.where(ends.any(axis=1), ends.argmax(axis=1), self.n_steps - 1)
         return first_end + 1
 
-    def _one_step_samples(
+    def one_step_samples(
         self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
     ) -> MultiViewReplayBufferSamples:
+        """
+        :meth:`get_samples` without the n-step fields, whatever ``n_steps`` is (what clustering reads).
+
+        :param batch_inds: buffer slots, shape (batch,)
+        :param env_indices: env columns, shape (batch,)
+        :param env: VecNormalize wrapper whose statistics normalize observations and rewards, if any
+        :return: the samples, with their windows
+        """
         slots, valid = self.window_indices(batch_inds, env_indices)
         # ``take`` on flat (slot, env) rows gathers several times faster than indexing two axes
         rows = (slots * self.n_envs + env_indices[:, None]).reshape(-1)

@@ -277,6 +277,23 @@ class ResumableCheckpointCallback(CheckpointCallback):
             for name, value in state["evaluations"].items():
                 setattr(self.eval_callback, name, value)
             self.eval_callback.n_calls = calls
+            self._write_evaluations()
+
+    def _write_evaluations(self) -> None:
+        # The restored evaluations on disk at once, as the evaluation callback writes them: a run resumed from its
+        # final checkpoint evaluates no more, and must still leave its evaluations.npz
+        callback = self.eval_callback
+        if callback is None or callback.log_path is None or not callback.evaluations_timesteps:
+            return
+        successes = {"successes": callback.evaluations_successes} if callback.evaluations_successes else {}
+        Path(callback.log_path).parent.mkdir(parents=True, exist_ok=True)
+        np.savez(
+            callback.log_path,
+            timesteps=callback.evaluations_timesteps,
+            results=callback.evaluations_results,
+            ep_lengths=callback.evaluations_length,
+            **successes,
+        )
 
     def _init_callback(self) -> None:
         super()._init_callback()

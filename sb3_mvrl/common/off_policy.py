@@ -160,6 +160,13 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
                 f"history_length={history_length}: set it once, with {name}(history_length=...)."
             )
         replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
+        # n_steps and gamma reach the buffer from the model (set in _setup_model), never on their own
+        for option, value in (("n_steps", n_steps), ("gamma", gamma)):
+            if replay_buffer_kwargs.get(option, value) != value:
+                raise ValueError(
+                    f"replay_buffer_kwargs['{option}']={replay_buffer_kwargs[option]} differs from {option}={value}: "
+                    f"set it once, with {name}({option}=...)."
+                )
         for option, value in (("history_length", history_length), ("cluster_sample_ratio", cluster_sample_ratio)):
             if replay_buffer_kwargs.setdefault(option, value) != value:
                 raise ValueError(
@@ -378,6 +385,12 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         ended = [env for env, info in enumerate(infos) if info.get("terminal_observation") is not None]
         if ended:
             checks.append(("final observation", np.stack([infos[env]["terminal_observation"] for env in ended]), ended))
+        # VecNormalize updated its statistics with the value before this check could see it
+        stale = (
+            " The VecNormalize statistics have read it too: build the fixed env with new ones, or load those saved before."
+            if vec_normalize is not None
+            else ""
+        )
         for what, values, envs in checks:
             problem = non_finite_message(np.asarray(values, dtype=np.float64), what, envs)
             if problem is not None:
@@ -386,7 +399,7 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
                     f"buffer: the {self.replay_buffer.size() * self.n_envs} transitions stored before it are valid "
                     "(save_replay_buffer keeps them). Wrap the env in SB3's VecCheckNan to find where the value comes "
                     "from, fix the env and learn on (set_env, then learn(..., reset_num_timesteps=False)), or pass "
-                    "allow_non_finite=True if NaN are meant."
+                    f"allow_non_finite=True if NaN are meant.{stale}"
                 )
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
@@ -421,8 +434,9 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
                     "buffer saved by a model with the same settings and env."
                 )
         buffer.device = self.device
-        # Sampling follows the model's setting, not the one the buffer was saved with
+        # Sampling follows the model's settings, not the ones the buffer was saved with (or without: before n_steps)
         buffer.cluster_sample_ratio = self.cluster_sample_ratio
+        buffer.n_steps, buffer.gamma = self.n_steps, self.gamma
         if truncate_last_traj:
             buffer.start_new_episodes()
         self.replay_buffer = buffer
@@ -447,7 +461,7 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         :return: one (batch, dim) tensor per view, in the order history, present, future
         """
         self.policy.set_training_mode(False)
-        data = self.replay_buffer.get_samples(batch_inds, env_indices, env=self._vec_normalize_env)
+        data = self.replay_buffer.one_step_samples(batch_inds, env_indices, env=self._vec_normalize_env)
         extractor = self.critic.features_extractor
         views = []
         if "history" in self.policy.views:
