@@ -221,14 +221,7 @@ def test_a_killed_job_resumes_from_its_last_checkpoint(tmp_path: Path):
         process.wait()
     step = latest_checkpoint(folder).step
     assert step < job.steps
-    # run.py lists it as checkpointed, then takes it over
-    output = subprocess.run(
-        [sys.executable, str(BENCHMARKS / "run.py"), "smoke", "--dry-run", "--results", str(results)],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    assert "todo  smoke/td3/Pendulum-v1_1" in output
+    # The runner takes it over (its listing of a checkpointed job: test_dry_run_shows_the_checkpoint_step)
     assert run.run_local([job], results, logs, n_jobs=1, threads=1, checkpoint_freq=300) == 0
     record = json.loads((results / job.folder / "run.json").read_text())
     assert record["resumed_at"] == [step]
@@ -243,7 +236,6 @@ def test_a_killed_job_resumes_from_its_last_checkpoint(tmp_path: Path):
 def test_dry_run_shows_the_checkpoint_step(tmp_path: Path):
     job = run.suite_jobs("long")[0]
     folder = run.checkpoint_folder(job, tmp_path)
-    ResumableCheckpointCallback(100, folder).init_callback(_model(_env()))
     model = _model(_env())
     model.learn(100, callback=ResumableCheckpointCallback(100, folder))
     output = subprocess.run(

@@ -138,6 +138,8 @@ class MultiViewBasePolicy(BasePolicy):
     """
 
     actor: nn.Module
+    # The actor that make_actor builds (MVRL's deterministic one, MVSAC's Gaussian one)
+    actor_class: type[nn.Module]
     critic: MultiViewCritic
     critic_target: MultiViewCritic
     # How the actor explores, for the error that refuses gSDE
@@ -293,16 +295,20 @@ class MultiViewBasePolicy(BasePolicy):
             features_extractor = self.make_extractor()
         return MultiViewCritic(features_extractor, **self.critic_kwargs)
 
-    @abstractmethod
     def make_actor(self, features_extractor: MultiViewExtractor | None = None) -> nn.Module:
         """
-        A new actor, as SB3's ``make_actor``, built after the critics (it reads their features' width): the actor and any
-        target of it are each made by it, so a subclass that overrides it replaces both.
+        A new actor of the subclass's ``actor_class``, as SB3's ``make_actor``, built after the critics (it reads their
+        features' width): the actor and any target of it are each made by it, so a subclass that overrides it replaces
+        both.
 
         :param features_extractor: its own encoder; None: as :meth:`make_actor_extractor` decides (a new one, or none
             when it reads the critic's)
         :return: the actor
         """
+        if features_extractor is None:
+            features_extractor = self.make_actor_extractor()
+        features_dim = self.critic.features_extractor.features_dim
+        return self.actor_class(features_dim, features_extractor=features_extractor, **self.actor_kwargs)
 
     def _build(self, lr_schedule: Schedule) -> None:
         # Parameters are created in this order (critic, critic target, actor, actor target): a seed gives the same weights

@@ -84,20 +84,8 @@ class MultiViewPolicy(MultiViewBasePolicy):
 
     actor: MultiViewActor
     actor_target: MultiViewActor
+    actor_class = MultiViewActor
     _exploration = "its actor is deterministic and explores with action noise"
-
-    def make_actor(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewActor:
-        """
-        A new actor, as SB3's ``TD3Policy.make_actor``: the actor and its target are each made by it.
-
-        :param features_extractor: its own encoder; None: as :meth:`make_actor_extractor` decides (a new one, or none
-            when it reads the critic's)
-        :return: the actor
-        """
-        if features_extractor is None:
-            features_extractor = self.make_actor_extractor()
-        features_dim = self.critic.features_extractor.features_dim
-        return MultiViewActor(features_dim, features_extractor=features_extractor, **self.actor_kwargs)
 
     def _build_actor(self) -> None:
         self.actor, self.actor_target = self.make_actor(), self.make_actor()

@@ -82,20 +82,8 @@ class MultiViewSACPolicy(MultiViewBasePolicy):
     """
 
     actor: MultiViewGaussianActor
+    actor_class = MultiViewGaussianActor
     _exploration = "its actor explores by sampling its Gaussian"
-
-    def make_actor(self, features_extractor: MultiViewExtractor | None = None) -> MultiViewGaussianActor:
-        """
-        A new actor, as SB3's ``SACPolicy.make_actor``.
-
-        :param features_extractor: its own encoder; None: as :meth:`make_actor_extractor` decides (a new one, or none
-            when it reads the critic's)
-        :return: the actor
-        """
-        if features_extractor is None:
-            features_extractor = self.make_actor_extractor()
-        features_dim = self.critic.features_extractor.features_dim
-        return MultiViewGaussianActor(features_dim, features_extractor=features_extractor, **self.actor_kwargs)
 
     def _actor_action(self, features: th.Tensor, deterministic: bool) -> th.Tensor:
         return self.actor(features, deterministic=deterministic)
