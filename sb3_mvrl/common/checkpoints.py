@@ -184,13 +184,14 @@ class Checkpoint:
         set_random_states(model, self.state()["random"])
 
 
-def _complete(path: Path) -> Checkpoint | None:
-    # A checkpoint counts only when its manifest is there and every file it lists has its size and hash
+def _complete(path: Path, hashes: bool = True) -> Checkpoint | None:
+    # A checkpoint counts only when its manifest is there and every file it lists has its size and (when a resume reads
+    # it) its hash; pruning checks sizes only, so that a save does not read every kept checkpoint again
     try:
         manifest = json.loads((path / MANIFEST).read_text())
         for name, expected in manifest["files"].items():
             file = path / name
-            if file.stat().st_size != expected["bytes"] or _sha256(file) != expected["sha256"]:
+            if file.stat().st_size != expected["bytes"] or (hashes and _sha256(file) != expected["sha256"]):
                 return None
         return Checkpoint(path, int(manifest["step"]))
     except (OSError, ValueError, KeyError, TypeError):
@@ -376,7 +377,7 @@ class ResumableCheckpointCallback(CheckpointCallback):
         for path in _candidates(folder):
             if complete >= self.keep:
                 shutil.rmtree(path, ignore_errors=True)
-            elif _complete(path) is not None:
+            elif _complete(path, hashes=False) is not None:
                 complete += 1
 
     def _evaluations(self) -> dict[str, Any]:
