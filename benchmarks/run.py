@@ -16,6 +16,10 @@ Jobs run as local subprocesses, ``--jobs`` at a time, or with ``--backend ray`` 
 on a local Ray instance or on the cluster at ``--address``; either way the results come back to this
 machine's results folder.
 
+A job longer than ``--checkpoint-freq`` steps writes resumable checkpoints, and the same command resumes it. Locally,
+SIGTERM to ``run.py`` reaches its jobs: each writes a checkpoint and stops, and no job starts after; SIGUSR1 asks
+each running job for a checkpoint now, and training goes on.
+
     python benchmarks/run.py quick --jobs 2
     python benchmarks/run.py tuning --only 'pendulum_*' --dry-run
     python benchmarks/run.py mujoco --only td3 oracle --envs 'HalfCheetah*' --seeds 1
@@ -30,9 +34,11 @@ import fnmatch
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -514,6 +520,34 @@ class JobResult:
     files: dict[str, bytes]
 
 
+class JobStopped(Exception):
+    """A job's ``train.py`` stopped at SIGTERM after a checkpoint: not finished, and the same command resumes it."""
+
+
+# The train.py processes of this run.py, to pass a stop signal on to
+_children: set[subprocess.Popen] = set()
+_children_lock = threading.Lock()
+# Set at SIGTERM: no job starts after it
+_stopping = threading.Event()
+
+
+def forward_signal(number: int, frame: Any) -> None:
+    """
+    Pass a signal on to every running ``train.py`` of this process (SIGTERM: each writes a checkpoint and exits, and
+    no job starts after; SIGUSR1: each writes a checkpoint and goes on), and let this process go on until they end.
+
+    :param number: the signal
+    :param frame: unused
+    """
+    if number == signal.SIGTERM:
+        _stopping.set()
+    with _children_lock:
+        children = list(_children)
+    for child in children:
+        with contextlib.suppress(ProcessLookupError):
+            child.send_signal(number)
+
+
 def checkpoint_folder(job: Job, checkpoints: Path) -> Path:
     """
     :param job: the job
@@ -583,11 +617,20 @@ def run_job(
     ]
     start = time.monotonic()
     passed = () if lock is None else (lock,)
-    completed = subprocess.run(
-        command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root, pass_fds=passed
-    )
-    if completed.returncode != 0:
-        raise RuntimeError(f"{' '.join(command)} failed:\n{completed.stderr[-3000:]}")
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root, pass_fds=passed)
+    with _children_lock:
+        _children.add(child)
+    try:
+        _, stderr = child.communicate()
+    finally:
+        with _children_lock:
+            _children.discard(child)
+    if resumable and child.returncode == 128 + signal.SIGTERM:
+        checkpoint = latest_checkpoint(checkpoint_folder(job, checkpoints))  # type: ignore[arg-type]
+        step = "none" if checkpoint is None else checkpoint.step
+        raise JobStopped(f"stopped by SIGTERM, checkpoint at step {step}: run the same command again to resume it")
+    if child.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed:\n{stderr[-3000:]}")
     seconds = seconds_before + time.monotonic() - start
     (run_folder,) = log_folder.glob(f"{job.algo}/{job.env}_*")
     files = {
@@ -791,6 +834,8 @@ def run_local(
     checkpoints = checkpoints or results
 
     def run_one(job: Job) -> bool:
+        if _stopping.is_set():
+            return True
         try:
             if not claim(job, results):
                 print(f"{job.folder}: another run.py is running it or has run it, skipped", flush=True)
@@ -798,6 +843,10 @@ def run_local(
             lock = _claims.get(results / job.folder / RUNNING)
             result = run_job(job, logs, threads, checkpoint_freq=checkpoint_freq, checkpoints=checkpoints, lock=lock)
             finish(result, results, checkpoints)
+        except JobStopped as stopped:
+            # Not a failure: the job goes on from its checkpoint at the next run
+            print(f"{job.folder}: {stopped}", flush=True)
+            return True
         except Exception as error:
             # Any failure of one job is reported and counted; the other jobs go on
             print(f"{job.folder}: {error!r}", flush=True)
@@ -947,6 +996,10 @@ def main() -> None:
             todo, args.results, args.logs, args.threads, args.address, args.jobs, args.checkpoint_freq, checkpoints
         )
     else:
+        # Passed on to the jobs: a stop (SIGTERM) then loses no work, and SIGUSR1 asks each job for a checkpoint now
+        for number in (signal.SIGTERM, getattr(signal, "SIGUSR1", None)):
+            if number is not None:
+                signal.signal(number, forward_signal)
         failed = run_local(todo, args.results, args.logs, args.jobs, args.threads, args.checkpoint_freq, checkpoints)
     if failed:
         sys.exit(f"{failed} of {len(todo)} jobs failed")

@@ -1,5 +1,6 @@
 """Resumable checkpoints: atomic writes, torn ones passed over, resumes through the API, train.py and run.py."""
 
+import contextlib
 import json
 import os
 import re
@@ -14,14 +15,14 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3 import TD3
-from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL
 from sb3_mvrl.common import checkpoints
-from sb3_mvrl.common.checkpoints import ResumableCheckpointCallback, latest_checkpoint
+from sb3_mvrl.common.checkpoints import CheckpointMismatchError, ResumableCheckpointCallback, latest_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = ROOT / "benchmarks"
@@ -158,6 +159,86 @@ def test_the_callback_refuses_settings_that_cannot_resume(tmp_path: Path):
         ResumableCheckpointCallback(0, tmp_path)
     with pytest.raises(ValueError, match="keep"):
         ResumableCheckpointCallback(10, tmp_path, keep=0)
+    with pytest.raises(ValueError, match="SIGUSR2 is both"):
+        ResumableCheckpointCallback(10, tmp_path, save_signals=[signal.SIGUSR2], stop_signals=[signal.SIGUSR2])
+
+
+def test_a_resume_with_other_settings_is_refused_before_training(tmp_path: Path):
+    settings = {"algo": "mvrl", "seed": 1, "hyperparams": {"learning_starts": 100, "net_arch": [16]}}
+    _model(_env()).learn(100, callback=ResumableCheckpointCallback(100, tmp_path, settings=settings))
+    checkpoint = latest_checkpoint(tmp_path)
+    assert checkpoint.settings() == settings
+    # The same settings, in another order and as a tuple where JSON has a list, resume
+    same = {"hyperparams": {"net_arch": (16,), "learning_starts": 100}, "seed": 1, "algo": "mvrl"}
+    ResumableCheckpointCallback(100, tmp_path, settings=same).restore(checkpoint)
+    other = {"algo": "mvrl", "seed": 2, "hyperparams": {"learning_starts": 100, "net_arch": [16], "tau": 0.1}}
+    with pytest.raises(CheckpointMismatchError) as error:
+        ResumableCheckpointCallback(100, tmp_path, settings=other).restore(checkpoint)
+    message = str(error.value)
+    assert "seed: 1 in the checkpoint, 2 now" in message and "hyperparams.tau: unset in the checkpoint, 0.1 now" in message
+    assert "learning_starts" not in message and str(tmp_path) in message
+    # A run that records no settings checks none, and a checkpoint that has none (written before they were recorded)
+    # is not checked either
+    ResumableCheckpointCallback(100, tmp_path).restore(checkpoint)
+    unrecorded = tmp_path / "unrecorded"
+    _model(_env()).learn(100, callback=ResumableCheckpointCallback(100, unrecorded))
+    assert latest_checkpoint(unrecorded).settings() is None
+    ResumableCheckpointCallback(100, unrecorded, settings=other).restore(latest_checkpoint(unrecorded))
+    # Another number of envs is refused when training starts, before a step: the counters are in calls, not steps
+    # (MVRL's buffer refuses it on loading already; SB3's TD3 loads it)
+    folder = tmp_path / "td3"
+    td3 = TD3("MlpPolicy", _env(), learning_starts=50, buffer_size=1_000, seed=1, policy_kwargs={"net_arch": [16]})
+    td3.learn(100, callback=ResumableCheckpointCallback(100, folder))
+    callback = ResumableCheckpointCallback(100, folder)
+    callback.restore(latest_checkpoint(folder))
+    td3 = latest_checkpoint(folder).load(TD3, make_vec_env("Pendulum-v1", n_envs=2, seed=1))
+    with pytest.raises(CheckpointMismatchError, match="with 1 envs; this one has 2"):
+        td3.learn(100, callback=callback, reset_num_timesteps=False)
+    assert td3.num_timesteps == 100
+
+
+class _SendSignal(BaseCallback):
+    """Sends this process a signal at the given steps, as a user or a scheduler would."""
+
+    def __init__(self, signals: dict[int, signal.Signals]):
+        super().__init__()
+        self.signals = signals
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps in self.signals:
+            os.kill(os.getpid(), self.signals[self.num_timesteps])
+        return True
+
+
+def test_signals_write_a_checkpoint_now_and_a_stop_signal_ends_training_after_it(tmp_path: Path):
+    def callbacks() -> tuple[EvalCallback, ResumableCheckpointCallback]:
+        eval_callback = EvalCallback(_env(), eval_freq=100, n_eval_episodes=1, log_path=str(tmp_path / "eval"), verbose=0)
+        checkpoint = ResumableCheckpointCallback(
+            100, tmp_path / "checkpoint", eval_callback, keep=10, save_signals=[signal.SIGUSR1], stop_signals=[signal.SIGUSR2]
+        )
+        return eval_callback, checkpoint
+
+    before = signal.getsignal(signal.SIGUSR1), signal.getsignal(signal.SIGUSR2)
+    eval_callback, callback = callbacks()
+    model = _model(_env())
+    model.learn(1_000, callback=[_SendSignal({150: signal.SIGUSR1, 260: signal.SIGUSR2}), eval_callback, callback])
+    # SIGUSR1 wrote a checkpoint at its step and training went on; SIGUSR2 wrote one and stopped training there
+    assert model.num_timesteps == 260 and callback.stopped_by == signal.SIGUSR2
+    steps = sorted(int(path.name.removeprefix("step_")) for path in (tmp_path / "checkpoint").iterdir())
+    assert steps == [100, 150, 200, 260]
+    # The handlers of before are back once training ends
+    assert (signal.getsignal(signal.SIGUSR1), signal.getsignal(signal.SIGUSR2)) == before
+    # The resume keeps the periodic schedules: evaluations and checkpoints at multiples of 100, each evaluation once
+    checkpoint = latest_checkpoint(tmp_path / "checkpoint")
+    eval_callback, callback = callbacks()
+    model = checkpoint.load(MVRL, _env())
+    callback.restore(checkpoint)
+    model.learn(500 - model.num_timesteps, callback=[eval_callback, callback], reset_num_timesteps=False)
+    assert callback.stopped_by is None and model.num_timesteps == 500
+    assert eval_callback.evaluations_timesteps == [100, 200, 300, 400, 500]
+    steps = sorted(int(path.name.removeprefix("step_")) for path in (tmp_path / "checkpoint").iterdir())
+    assert steps == [100, 150, 200, 260, 300, 400, 500]
+    assert latest_checkpoint(tmp_path / "checkpoint").resumed_at() == [260]
 
 
 TRAIN = [
@@ -192,6 +273,36 @@ def test_train_py_resumes_with_vec_normalize(tmp_path: Path):
     with pytest.raises(subprocess.CalledProcessError) as error:
         _train(tmp_path, "third", "--checkpoint-freq", "300")
     assert b"--checkpoint-dir" in error.value.stderr
+
+
+def test_train_py_refuses_other_settings_and_takes_the_seed_of_its_checkpoint(tmp_path: Path):
+    folder = tmp_path / "checkpoint"
+    resume = ("--checkpoint-freq", "300", "--checkpoint-dir", str(folder))
+    assert list(_train(tmp_path, "first", *resume)) == [100, 200, 300, 400, 500, 600]
+    settings = latest_checkpoint(folder).settings()
+    assert settings["seed"] == 1 and settings["env"] == "Pendulum-v1" and settings["eval_freq"] == 100
+    assert settings["hyperparams"]["learning_starts"] == 100 and "n_timesteps" not in settings["hyperparams"]
+    # Without --seed, the RL Zoo would draw one: the resume takes the checkpoint's (a random one would be refused)
+    at = TRAIN.index("--seed")
+    unseeded = TRAIN[:at] + TRAIN[at + 2 :]
+    command = [sys.executable, str(ROOT / "train.py"), *unseeded, "-f", str(tmp_path / "unseeded"), *resume]
+    unseeded_run = subprocess.run(command, check=True, capture_output=True, text=True, cwd=tmp_path)
+    assert "Seed: 1\n" in unseeded_run.stdout
+    # Another hyperparameter is refused, naming it, before anything is trained or written
+    other = [*TRAIN, "--hyperparams", "learning_starts:50", "buffer_size:1000", "policy_kwargs:dict(net_arch=[16])"]
+    command = [sys.executable, str(ROOT / "train.py"), *other, "-f", str(tmp_path / "other"), *resume]
+    refused = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path)
+    assert refused.returncode != 0
+    assert "hyperparams.learning_starts: 100 in the checkpoint, 50 now" in refused.stderr
+    assert "hyperparams.normalize: True in the checkpoint, unset now" in refused.stderr
+    assert latest_checkpoint(folder).step == 600 and not list((tmp_path / "other").glob("mvrl/*/*.zip"))
+    # A longer -n is no other setting: the finished run trains on
+    longer = [*TRAIN[: TRAIN.index("-n") + 1], "800", *TRAIN[TRAIN.index("-n") + 2 :]]
+    command = [sys.executable, str(ROOT / "train.py"), *longer, "-f", str(tmp_path / "longer"), *resume]
+    subprocess.run(command, check=True, capture_output=True, cwd=tmp_path)
+    assert latest_checkpoint(folder).step == 800 and latest_checkpoint(folder).resumed_at() == [600]
+    (run_folder,) = (tmp_path / "longer" / "mvrl").glob("Pendulum-v1_*")
+    assert list(np.load(run_folder / "evaluations.npz")["timesteps"]) == [100, 200, 300, 400, 500, 600, 700, 800]
 
 
 def _wait_for(predicate, seconds: float = 120) -> None:
@@ -231,6 +342,44 @@ def test_a_killed_job_resumes_from_its_last_checkpoint(tmp_path: Path):
     assert [line["step"] for line in scale] == [300, 600, 900, 1200]
     # The finished job's checkpoints are gone; its results stay
     assert not folder.exists() and (results / job.folder / "run.json").is_file()
+
+
+def test_sigterm_to_run_py_stops_its_jobs_after_a_checkpoint_and_the_rerun_resumes(tmp_path: Path):
+    job = run.Job("mvrl", "Pendulum-v1", 1, 1_500, hyperparams=TINY, suite="resume", eval_freq=250)
+    results, logs, folder = tmp_path / "results", tmp_path / "logs", run.checkpoint_folder(job, tmp_path / "results")
+    # run.py's local backend, as its main() sets it up: the signals passed on to the jobs
+    child = (
+        "import signal, sys; sys.path.insert(0, sys.argv[1]); import run; from pathlib import Path; "
+        "signal.signal(signal.SIGTERM, run.forward_signal); "
+        "job = run.Job('mvrl', 'Pendulum-v1', 1, 1500, hyperparams=dict(learning_starts=100, buffer_size=2000, "
+        "policy_kwargs=dict(net_arch=[16])), suite='resume', eval_freq=250); "
+        "sys.exit(run.run_local([job], Path(sys.argv[3]), Path(sys.argv[2]), 1, 1, checkpoint_freq=500))"
+    )
+    process = subprocess.Popen(
+        [sys.executable, "-c", child, str(BENCHMARKS), str(logs), str(results)],
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        cwd=tmp_path,
+    )
+    try:
+        _wait_for(lambda: latest_checkpoint(folder) is not None)
+        # To run.py alone: it passes the signal on to train.py, which writes a checkpoint at its next step and exits
+        process.send_signal(signal.SIGTERM)
+        stdout, _ = process.communicate(timeout=120)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
+    assert process.returncode == 0, stdout
+    step = latest_checkpoint(folder).step
+    # A checkpoint at the step the signal arrived, not only the periodic one at 500
+    assert 500 < step < job.steps and step % 500 != 0
+    assert f"stopped by SIGTERM, checkpoint at step {step}" in stdout
+    assert not (results / job.folder / "run.json").exists()
+    assert run.run_local([job], results, logs, n_jobs=1, threads=1, checkpoint_freq=500) == 0
+    record = json.loads((results / job.folder / "run.json").read_text())
+    assert record["resumed_at"] == [step]
+    assert list(np.load(results / job.folder / "evaluations.npz")["timesteps"]) == [250, 500, 750, 1000, 1250, 1500]
 
 
 def test_dry_run_shows_the_checkpoint_step(tmp_path: Path):

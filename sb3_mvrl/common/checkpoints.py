@@ -14,6 +14,11 @@ hashes that a reader checks, so that a process killed at any moment leaves the l
         model = checkpoint.load(MVRL, env)
         checkpoints.restore(checkpoint)
     model.learn(1_000_000 - model.num_timesteps, callback=[eval_callback, checkpoints], reset_num_timesteps=False)
+
+A checkpoint records the run's settings when the callback is given them, and a resume with other settings is refused
+(:class:`CheckpointMismatchError`). With ``save_signals``, a signal (SIGUSR1, say) writes a checkpoint at the next
+step and training goes on; with ``stop_signals`` (SIGTERM, as a scheduler sends before it preempts a job), training
+stops there after a checkpoint, so that a stop loses no work.
 """
 
 import hashlib
@@ -22,10 +27,12 @@ import os
 import pickle
 import random
 import shutil
+import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -46,6 +53,29 @@ HISTORY_INPUT_SCALE = "history_input_scale.jsonl"
 HISTORY_INPUT_TRANSITIONS = 10_000
 _EVALUATIONS = ("evaluations_timesteps", "evaluations_results", "evaluations_length", "evaluations_successes")
 _EVAL_SCALARS = ("best_mean_reward", "last_mean_reward")
+
+
+class CheckpointMismatchError(ValueError):
+    """A checkpoint was written by a run with other settings than the run that would resume from it."""
+
+
+def normalise_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param settings: a run's settings (nested dicts of names to values)
+    :return: the same as plain JSON values, as a checkpoint stores them and compares them (keys sorted, anything that
+        is not a JSON value by its ``repr``)
+    """
+    return json.loads(json.dumps(settings, sort_keys=True, default=repr))
+
+
+def _flatten(settings: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for name, value in settings.items():
+        if isinstance(value, dict) and value:
+            flat.update(_flatten(value, f"{prefix}{name}."))
+        else:
+            flat[f"{prefix}{name}"] = value
+    return flat
 
 
 def _sha256(path: Path) -> str:
@@ -142,6 +172,41 @@ class Checkpoint:
             return []
         return [json.loads(line) for line in path.read_text().splitlines() if line]
 
+    def settings(self) -> dict[str, Any] | None:
+        """
+        :return: the settings of the run that wrote this checkpoint (:func:`normalise_settings`), or None when it
+            recorded none
+        """
+        return self.state().get("settings")
+
+    def check_settings(self, settings: dict[str, Any] | None) -> None:
+        """
+        Refuse to resume a run with other settings than those this checkpoint was written with: the run would go on
+        as a mix of two.
+
+        :param settings: the settings of the run that would resume (None: not checked)
+        :raises CheckpointMismatchError: when a setting differs, naming each one
+        """
+        saved = self.settings()
+        if settings is None or saved is None:
+            return
+        before, now = _flatten(saved), _flatten(normalise_settings(settings))
+
+        def shown(flat: dict[str, Any], name: str) -> str:
+            return repr(flat[name]) if name in flat else "unset"
+
+        differences = [
+            f"{name}: {shown(before, name)} in the checkpoint, {shown(now, name)} now"
+            for name in sorted(before.keys() | now.keys())
+            if shown(before, name) != shown(now, name)
+        ]
+        if differences:
+            raise CheckpointMismatchError(
+                f"The checkpoint {self.path} was written by a run with other settings ({'; '.join(differences)}). "
+                "Resume it with the settings it was written with, or start afresh with another checkpoint folder "
+                f"(or after deleting {self.path.parent})."
+            )
+
     def resumed_at(self) -> list[int]:
         """
         :return: the steps at which the run that wrote this checkpoint had resumed (empty: it never stopped)
@@ -230,10 +295,19 @@ class ResumableCheckpointCallback(CheckpointCallback):
     A checkpoint is also written when training ends at a step that has none. The ``keep`` newest complete ones are
     kept, so that a torn newest one (a disk that lost its last write) still leaves one to resume from.
 
+    Signals are handled from the start of training to its end, in the main thread: the handler only notes the signal,
+    and the checkpoint is written at the next step, between two env steps. A signal checkpoint leaves the schedule of
+    the periodic ones and of the evaluations as it was.
+
     :param save_freq: calls of the callback between two checkpoints (``env.step()`` calls: steps / n_envs)
     :param save_path: the checkpoint folder, one per run
     :param eval_callback: the run's ``EvalCallback``, whose evaluations and counter are saved and restored
     :param keep: complete checkpoints to keep
+    :param settings: the run's settings (algorithm, env, seed, hyperparameters, ...), recorded in each checkpoint;
+        :meth:`restore` refuses a checkpoint written with other ones (None: neither recorded nor checked)
+    :param save_signals: signals that write a checkpoint at the next step, after which training goes on
+    :param stop_signals: signals that write a checkpoint at the next step and stop training there
+        (:attr:`stopped_by` then names the signal)
     :param verbose: 1: print a line per checkpoint
     """
 
@@ -243,15 +317,30 @@ class ResumableCheckpointCallback(CheckpointCallback):
         save_path: str | Path,
         eval_callback: EvalCallback | None = None,
         keep: int = 2,
+        settings: dict[str, Any] | None = None,
+        save_signals: Sequence[int] = (),
+        stop_signals: Sequence[int] = (),
         verbose: int = 0,
     ):
         if save_freq < 1:
             raise ValueError(f"save_freq must be at least 1, got {save_freq}: pass the calls between two checkpoints.")
         if keep < 1:
             raise ValueError(f"keep must be at least 1, got {keep}: a resume needs one complete checkpoint.")
+        both = set(save_signals) & set(stop_signals)
+        if both:
+            names = ", ".join(signal.Signals(number).name for number in sorted(both))
+            raise ValueError(f"{names} is both in save_signals and in stop_signals: give each signal one of the two.")
         super().__init__(save_freq, str(save_path), save_replay_buffer=True, save_vecnormalize=True, verbose=verbose)
         self.eval_callback = eval_callback
         self.keep = keep
+        self.settings = None if settings is None else normalise_settings(settings)
+        self.save_signals = tuple(signal.Signals(number) for number in save_signals)
+        self.stop_signals = tuple(signal.Signals(number) for number in stop_signals)
+        #: The stop signal that ended training after its checkpoint, None when training ran its course
+        self.stopped_by: signal.Signals | None = None
+        self._received: signal.Signals | None = None
+        self._previous_handlers: dict[signal.Signals, Any] = {}
+        self._restored_n_envs: int | None = None
         self.resumed_at: list[int] = []
         self.history_input_records: list[dict[str, Any]] = []
         # Wall time of the earlier segments of the run, up to the checkpoint each resumed from
@@ -267,7 +356,9 @@ class ResumableCheckpointCallback(CheckpointCallback):
 
         :param checkpoint: the checkpoint the model was loaded from
         """
+        checkpoint.check_settings(self.settings)
         state = checkpoint.state()
+        self._restored_n_envs = int(state["n_envs"])
         self.resumed_at = [*state["resumed_at"], checkpoint.step]
         self.history_input_records = checkpoint.history_input_scale()
         self.seconds_before = float(state["seconds"])
@@ -298,6 +389,12 @@ class ResumableCheckpointCallback(CheckpointCallback):
 
     def _init_callback(self) -> None:
         super()._init_callback()
+        if self._restored_n_envs is not None and self._restored_n_envs != self.model.n_envs:
+            # The step counters are calls of this callback, one per env.step() of all envs
+            raise CheckpointMismatchError(
+                f"The checkpoint was written by a run with {self._restored_n_envs} envs; this one has "
+                f"{self.model.n_envs}: resume it with {self._restored_n_envs} envs."
+            )
         # A staging folder left by a killed process is never a checkpoint
         for stale in Path(self.save_path).glob(f"{STAGING}*"):
             shutil.rmtree(stale, ignore_errors=True)
@@ -309,15 +406,45 @@ class ResumableCheckpointCallback(CheckpointCallback):
 
     def _on_training_start(self) -> None:
         self._started = time.monotonic()
+        self.stopped_by = None
+        self._received = None
+        for number in (*self.save_signals, *self.stop_signals):
+            self._previous_handlers[number] = signal.signal(number, self._note_signal)
+
+    def _note_signal(self, number: int, frame: FrameType | None) -> None:
+        received = signal.Signals(number)
+        if self._received in self.stop_signals and received in self.stop_signals:
+            # A second stop signal before the first was acted on (a step that hangs, or training that ended in an
+            # error): the previous handler's way, by default an exit now
+            self._restore_handlers()
+            signal.raise_signal(received)
+            return
+        # A stop signal outranks a save signal that came before it in the same step
+        if self._received not in self.stop_signals:
+            self._received = received
+
+    def _restore_handlers(self) -> None:
+        for number, handler in self._previous_handlers.items():
+            signal.signal(number, handler)
+        self._previous_handlers.clear()
 
     def _on_step(self) -> bool:
-        if self.n_calls % self.save_freq == 0:
-            self.save()
+        received, self._received = self._received, None
+        if received is not None or self.n_calls % self.save_freq == 0:
+            checkpoint = self.save()
+            if received is not None:
+                print(f"{received.name}: checkpoint at step {checkpoint.step}: {checkpoint.path}", flush=True)
+        if received in self.stop_signals:
+            self.stopped_by = received
+            return False
         return True
 
     def _on_training_end(self) -> None:
-        if self.num_timesteps != self._last_saved_step:
-            self.save()
+        try:
+            if self.num_timesteps != self._last_saved_step:
+                self.save()
+        finally:
+            self._restore_handlers()
 
     def save(self) -> Checkpoint:
         """
@@ -345,6 +472,7 @@ class ResumableCheckpointCallback(CheckpointCallback):
         state = {
             "step": step,
             "n_envs": self.model.n_envs,
+            "settings": self.settings,
             "resumed_at": list(self.resumed_at),
             "seconds": self.seconds_before + time.monotonic() - self._started,
             "evaluations": self._evaluations(),

@@ -51,6 +51,7 @@ def train() -> None:
         return
     if ours.checkpoint_dir is None:
         raise SystemExit("--checkpoint-freq needs --checkpoint-dir: the folder where the run's checkpoints go.")
+    sys.argv[1:] = resume.seed_arguments(sys.argv[1:], ours.checkpoint_dir)
     manager = functools.partial(
         resume.ResumableExperimentManager, checkpoint_freq=ours.checkpoint_freq, checkpoint_dir=ours.checkpoint_dir
     )

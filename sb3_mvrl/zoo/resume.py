@@ -5,9 +5,17 @@ with the same command, goes on from the newest complete one (:mod:`sb3_mvrl.comm
 The RL Zoo's own continue-training path loads the model and its replay buffer (``-i``); this adds the VecNormalize
 statistics, the evaluations so far, the callbacks' counters and the random states, and trains to the run's
 ``n_timesteps`` in all with ``learn(reset_num_timesteps=False)`` instead of ``n_timesteps`` more.
+
+Each checkpoint records the run's settings (algorithm, env, seed, hyperparameters, evaluation schedule; not
+``n_timesteps``, so that a finished run can be trained on for longer), and a resume with other settings stops at once
+with the differences. SIGUSR1 writes a checkpoint at the next step and training goes on; SIGTERM (what a scheduler
+sends before it preempts a job) writes one and exits with status 143 (128 + 15), so that the same command resumes it.
 """
 
 import argparse
+import signal
+import sys
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +25,10 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_mvrl.common.checkpoints import Checkpoint, ResumableCheckpointCallback, latest_checkpoint
+
+# Signals that write a checkpoint and let training go on, and those that stop it after one (SIGUSR1 is POSIX only)
+SAVE_SIGNALS = tuple(getattr(signal, name) for name in ("SIGUSR1",) if hasattr(signal, name))
+STOP_SIGNALS = (signal.SIGTERM,)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,6 +52,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def seed_arguments(argv: list[str], checkpoint_dir: Path) -> list[str]:
+    """
+    :param argv: the command line of ``train.py``, without the checkpoint options
+    :param checkpoint_dir: the run's checkpoint folder
+    :return: ``argv``, with ``--seed`` of the checkpoint added when it gives none (the RL Zoo would draw a random one,
+        and the resume would be refused for it)
+    """
+    if any(argument == "--seed" or argument.startswith("--seed=") for argument in argv):
+        return argv
+    checkpoint = latest_checkpoint(checkpoint_dir)
+    settings = None if checkpoint is None else checkpoint.settings()
+    if settings is None or "seed" not in settings:
+        return argv
+    return [*argv, "--seed", str(settings["seed"])]
+
+
 class ResumableExperimentManager(ExperimentManager):
     """
     The RL Zoo's experiment manager with resumable checkpoints.
@@ -60,11 +88,30 @@ class ResumableExperimentManager(ExperimentManager):
         self.checkpoint_dir = Path(checkpoint_dir)
         self.checkpoint: Checkpoint | None = latest_checkpoint(self.checkpoint_dir)
         self.checkpoint_callback: ResumableCheckpointCallback | None = None
+        self.settings: dict[str, Any] | None = None
         if self.checkpoint is not None:
             # The RL Zoo's continue-training path loads this model, and the replay buffer beside it
             self.trained_agent = str(self.checkpoint.model_path)
             self.continue_training = True
             print(f"Resuming from {self.checkpoint.path} (step {self.checkpoint.step})")
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        hyperparams, saved_hyperparams = super().read_hyperparameters()
+        # What makes the run: n_timesteps is left out, so that a finished run can be trained on for longer
+        self.settings = {
+            "algo": self.algo,
+            "env": self.env_name.gym_id,
+            "seed": self.seed,
+            "hyperparams": OrderedDict((name, value) for name, value in saved_hyperparams.items() if name != "n_timesteps"),
+            "env_kwargs": self.env_kwargs,
+            "eval_freq": self.eval_freq,
+            "n_eval_episodes": self.n_eval_episodes,
+            "n_eval_envs": self.n_eval_envs,
+        }
+        if self.checkpoint is not None:
+            # Before any env or model is built
+            self.checkpoint.check_settings(self.settings)
+        return hyperparams, saved_hyperparams
 
     def create_callbacks(self) -> None:
         super().create_callbacks()
@@ -73,6 +120,9 @@ class ResumableExperimentManager(ExperimentManager):
             max(self.checkpoint_freq // self.n_envs, 1),
             self.checkpoint_dir,
             eval_callback=evaluations[0] if evaluations else None,
+            settings=self.settings,
+            save_signals=SAVE_SIGNALS,
+            stop_signals=STOP_SIGNALS,
             verbose=self.verbose,
         )
         # Last, so that an evaluation at a checkpoint's step is in that checkpoint
@@ -98,6 +148,19 @@ class ResumableExperimentManager(ExperimentManager):
         return result
 
     def learn(self, model: BaseAlgorithm) -> None:
+        self._learn(model)
+        callback = self.checkpoint_callback
+        if callback is not None and callback.stopped_by is not None:
+            # Not a finished run: exit before the RL Zoo saves the model as if it were
+            print(
+                f"{callback.stopped_by.name}: stopped at step {model.num_timesteps} after a checkpoint in "
+                f"{self.checkpoint_dir}; run the same command again to resume.",
+                file=sys.stderr,
+                flush=True,
+            )
+            raise SystemExit(128 + int(callback.stopped_by))
+
+    def _learn(self, model: BaseAlgorithm) -> None:
         if self.checkpoint is None:
             super().learn(model)
             return
