@@ -166,6 +166,39 @@ def goal_line(goal: Goal, runs: list[Run]) -> str:
     )
 
 
+# The rule for mvrl.yml's and mvsac.yml's one per-task setting, the HalfCheetah-v5 input scale (docs/design.md, "The
+# per-task setting at 1e6 steps", written before its runs): the class defaults' run at this share of TD3's, both on
+# the final return and on the mean of the last 5 evaluations
+SETTING_RULE_ENV = "HalfCheetah-v5"
+SETTING_RULE_SHARE = 0.9
+
+
+def setting_rule_line(runs: list[Run]) -> str:
+    """
+    :param runs: every run of the suite
+    :return: a Markdown bullet: the rule's outcome on seed 1, or what it waits for
+    """
+    by_name = task_runs(runs, SETTING_RULE_ENV)
+    text = f"- The {SETTING_RULE_ENV} per-task setting (rule written 2026-12-24, before its runs, docs/design.md)"
+    chosen = {name: [run for run in by_name.get(name, []) if run.record["seed"] == 1] for name in ("mvrl_defaults", "oracle")}
+    waiting = [f"{name} seed 1" for name, found in chosen.items() if not found]
+    if waiting:
+        return f"{text}: **not judged yet** (waiting for {'; '.join(waiting)})."
+    (defaults,), (oracle,) = chosen["mvrl_defaults"], chosen["oracle"]
+    final = defaults.returns[-1] / oracle.returns[-1]
+    last5 = float(np.mean(defaults.returns[-5:]) / np.mean(oracle.returns[-5:]))
+    passed = final >= SETTING_RULE_SHARE and last5 >= SETTING_RULE_SHARE
+    outcome = (
+        "**passes on seed 1**: to be confirmed on tuning seed 100 before the entries change"
+        if passed
+        else "**fails**: the entries keep the running scale"
+    )
+    return (
+        f"{text}: {outcome}; the class defaults at {final:.3f}× TD3 on the final return and {last5:.3f}× on the mean "
+        f"of the last 5 evaluations (both must reach {SETTING_RULE_SHARE:g})."
+    )
+
+
 def scale_records(folder: Path) -> list[dict]:
     """
     :param folder: a run's results folder
@@ -210,6 +243,7 @@ def long_section(results: Path, docs: Path) -> str:
         "Goals at 1e6 steps, each judged on the mean final return of the seeds named:",
         "",
         *(goal_line(goal, runs) for goal in GOALS),
+        setting_rule_line(runs),
     ]
     for env in TASKS:
         by_name = task_runs(runs, env)

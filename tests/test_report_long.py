@@ -94,3 +94,24 @@ def test_the_input_scale_table_says_when_the_scale_went_stale(tmp_path: Path):
     row = next(line for line in section.splitlines() if line.startswith("| mvrl HalfCheetahNoVel-v5_1 |"))
     # 1.5 doubles to 3.0 at the 16th record (1.5 + 1.5), step 800k
     assert row == "| mvrl HalfCheetahNoVel-v5_1 | 1.50 (dim 1) at 50k / 2.50 (dim 1) at 550k / 3.40 (dim 1) at 1000k | 800k |"
+
+
+def test_the_per_task_setting_rule_needs_both_shares_of_td3(tmp_path: Path):
+    results, docs = tmp_path / "long", tmp_path / "docs"
+    docs.mkdir()
+    oracle = [1000.0] * 50
+    fake_long_run(results, "oracle", "HalfCheetah-v5", 1, oracle)
+    assert "(waiting for mvrl_defaults seed 1)" in report_long.long_section(results, docs)
+    # Within 10% at the end, but only after a last-5 mean below 0.9 of TD3's: one evaluation does not decide
+    fake_long_run(results, "mvrl_defaults", "HalfCheetah-v5", 1, [800.0] * 46 + [800.0, 800.0, 800.0, 950.0])
+    section = report_long.long_section(results, docs)
+    assert "**fails**: the entries keep the running scale; the class defaults at 0.950× TD3 on the final return" in section
+    assert "0.830× on the mean of the last 5 evaluations" in section
+    # Both at 0.9 or above: it passes, to be confirmed on a tuning seed
+    fake_long_run(tmp_path / "both", "oracle", "HalfCheetah-v5", 1, oracle)
+    fake_long_run(tmp_path / "both", "mvrl_defaults", "HalfCheetah-v5", 1, [900.0] * 50)
+    section = report_long.long_section(tmp_path / "both", docs)
+    line = next(line for line in section.splitlines() if "per-task setting" in line)
+    assert "**passes on seed 1**: to be confirmed on tuning seed 100" in line and "0.900× TD3 on the final return" in line, (
+        line
+    )
