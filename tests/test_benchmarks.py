@@ -836,3 +836,32 @@ def test_nstep_verdict_follows_the_rule_written_first(tmp_path: Path):
     shutil.rmtree(out)
     fake_run(tmp_path, "tuning/pendulum_nstep3", "PendulumNoVel-v1", 13, [-150] * 6, 30_000)
     assert "**met: n_steps=3 would become the default**" in report.nstep_verdict(tmp_path)
+
+
+def test_the_state_probe_scores_what_a_linear_map_recovers_and_names_the_removed_dimensions():
+    import state_probe
+
+    rng = np.random.default_rng(0)
+    inputs = rng.standard_normal((2_000, 4))
+    weights = rng.standard_normal((4, 3))
+    targets = np.hstack([inputs @ weights, rng.standard_normal((2_000, 1))])
+    r2 = state_probe.ridge_r2(inputs[:1_500], targets[:1_500], inputs[1_500:], targets[1_500:], alpha=1e-6)
+    # The three linear targets are recovered, the independent noise is not
+    assert np.all(r2[:3] > 0.999) and abs(r2[3]) < 0.02
+    # HalfCheetahNoVel-v5 removes the velocities of HalfCheetah-v5's observation, 8 to 16
+    assert state_probe.removed_dimensions(gym.make("HalfCheetahNoVel-v5")) == tuple(range(8, 17))
+    assert state_probe.removed_dimensions(gym.make("HalfCheetahFlicker-v5")) == ()
+    # One row per step: the actor's features, the partial observation and the original's, the velocity among them
+    model = MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", learning_starts=10, buffer_size=100, seed=1)
+    data = state_probe.collect(model.policy, "PendulumNoVel-v1", episodes=2, noise=0.1, seed=5)
+    assert len(data) == 2 and all(len(episode["state"]) == 200 for episode in data)
+    first = data[0]
+    # PendulumNoVel-v1 zeroes the angular velocity, the third dimension, which the original's observation holds
+    assert state_probe.removed_dimensions(gym.make("PendulumNoVel-v1")) == (2,)
+    assert first["observation"].shape == first["state"].shape == (200, 3)
+    assert first["features"].shape == (200, model.policy.critic.features_extractor.features_dim)
+    assert np.all(first["observation"][:, 2] == 0) and np.any(first["state"][:, 2] != 0)
+    np.testing.assert_allclose(first["state"][:, :2], first["observation"][:, :2], rtol=1e-6)
+    # The previous observation of a step is the observation of the step before (the first step's is its own)
+    np.testing.assert_array_equal(first["previous"][1:], first["observation"][:-1])
+    assert set(state_probe.probe(data, alpha=1e-3)) == {"features", "observation", "two_observations"}
