@@ -59,7 +59,8 @@ def seed_arguments(argv: list[str], checkpoint_dir: Path) -> list[str]:
     :return: ``argv``, with ``--seed`` of the checkpoint added when it gives none (the RL Zoo would draw a random one,
         and the resume would be refused for it)
     """
-    if any(argument == "--seed" or argument.startswith("--seed=") for argument in argv):
+    # argparse takes any unambiguous prefix: of the RL Zoo's options, "--se" and longer name only --seed
+    if any(len(name) >= 4 and "--seed".startswith(name) for name in (argument.split("=", 1)[0] for argument in argv)):
         return argv
     checkpoint = latest_checkpoint(checkpoint_dir)
     settings = None if checkpoint is None else checkpoint.settings()
