@@ -31,13 +31,13 @@ CHECKOUT = Path(__file__).resolve().parent.parent
 def commit(root: Path = CHECKOUT) -> str:
     """
     :param root: a checkout (default: this one)
-    :return: the commit it holds, with ``-dirty`` when its code (the package, ``hyperparams/``, ``train.py``) differs
-        from it, or ``unknown`` outside git
+    :return: the commit it holds, with ``-dirty`` when its code (the package, ``hyperparams/``, ``train.py``, the
+        benchmark scripts) differs from it, or ``unknown`` outside git
     """
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root)
     if head.returncode != 0:
         return "unknown"
-    code = ["sb3_mvrl", "hyperparams", "train.py"]
+    code = ["sb3_mvrl", "hyperparams", "train.py", "benchmarks/*.py"]
     dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *code], cwd=root).returncode
     return head.stdout.strip() + ("-dirty" if dirty else "")
 

@@ -44,6 +44,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -524,17 +525,20 @@ class JobStopped(Exception):
     """A job's ``train.py`` stopped at SIGTERM after a checkpoint: not finished, and the same command resumes it."""
 
 
-# The train.py processes of this run.py, to pass a stop signal on to
-_children: set[subprocess.Popen] = set()
-_children_lock = threading.Lock()
+# The train.py processes of this run.py, each with whether it writes checkpoints, to pass a signal on to
+_children: dict[subprocess.Popen, bool] = {}
+# Re-entrant: the signal handler takes it in the main thread, which may hold it already (run_job called there)
+_children_lock = threading.RLock()
 # Set at SIGTERM: no job starts after it
 _stopping = threading.Event()
 
 
-def forward_signal(number: int, frame: Any) -> None:
+def forward_signal(number: int, frame: FrameType | None) -> None:
     """
-    Pass a signal on to every running ``train.py`` of this process (SIGTERM: each writes a checkpoint and exits, and
-    no job starts after; SIGUSR1: each writes a checkpoint and goes on), and let this process go on until they end.
+    Pass a signal on to the running ``train.py`` processes of this process, and let this process go on until they end.
+    SIGTERM goes to every one (a job that writes checkpoints writes one and exits; one that does not just stops), and
+    no job starts after it. SIGUSR1 goes to the jobs that write checkpoints (each writes one now and goes on); to the
+    others it would be the end.
 
     :param number: the signal
     :param frame: unused
@@ -542,7 +546,7 @@ def forward_signal(number: int, frame: Any) -> None:
     if number == signal.SIGTERM:
         _stopping.set()
     with _children_lock:
-        children = list(_children)
+        children = [child for child, resumable in _children.items() if resumable or number == signal.SIGTERM]
     for child in children:
         with contextlib.suppress(ProcessLookupError):
             child.send_signal(number)
@@ -603,7 +607,8 @@ def run_job(
         assert checkpoints is not None
         folder = checkpoint_folder(job, checkpoints)
         checkpoint_arguments = ["--checkpoint-freq", str(checkpoint_freq), "--checkpoint-dir", str(folder)]
-        resumed_from = latest_checkpoint(folder)
+        # Sizes only: train.py checks the hashes when it resumes
+        resumed_from = latest_checkpoint(folder, hashes=False)
         if resumed_from is not None:
             seconds_before = float(resumed_from.state()["seconds"])
     command = [
@@ -617,18 +622,29 @@ def run_job(
     ]
     start = time.monotonic()
     passed = () if lock is None else (lock,)
-    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root, pass_fds=passed)
     with _children_lock:
-        _children.add(child)
+        # Under the lock that forward_signal takes: a SIGTERM either comes before and no job starts, or reaches it
+        if _stopping.is_set():
+            raise JobStopped("not started: this run.py was stopped (SIGTERM)")
+        child = subprocess.Popen(
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=root, pass_fds=passed
+        )
+        _children[child] = resumable
+        if _stopping.is_set():
+            # A SIGTERM handled in this thread between the check and the line above did not see this child
+            child.send_signal(signal.SIGTERM)
     try:
         _, stderr = child.communicate()
     finally:
         with _children_lock:
-            _children.discard(child)
-    if resumable and child.returncode == 128 + signal.SIGTERM:
-        checkpoint = latest_checkpoint(checkpoint_folder(job, checkpoints))  # type: ignore[arg-type]
-        step = "none" if checkpoint is None else checkpoint.step
-        raise JobStopped(f"stopped by SIGTERM, checkpoint at step {step}: run the same command again to resume it")
+            _children.pop(child, None)
+    # 143: train.py wrote a checkpoint and exited; -SIGTERM: the signal came before its handler was installed or after
+    # training ended
+    stopped = child.returncode == 128 + signal.SIGTERM or (_stopping.is_set() and child.returncode == -signal.SIGTERM)
+    if stopped and (resumable or _stopping.is_set()):
+        checkpoint = latest_checkpoint(checkpoint_folder(job, checkpoints), hashes=False) if resumable else None  # type: ignore[arg-type]
+        where = "no checkpoint: it starts again" if checkpoint is None else f"checkpoint at step {checkpoint.step}"
+        raise JobStopped(f"stopped by SIGTERM, {where}: run the same command again to resume it")
     if child.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{stderr[-3000:]}")
     seconds = seconds_before + time.monotonic() - start
@@ -1003,6 +1019,9 @@ def main() -> None:
         failed = run_local(todo, args.results, args.logs, args.jobs, args.threads, args.checkpoint_freq, checkpoints)
     if failed:
         sys.exit(f"{failed} of {len(todo)} jobs failed")
+    if _stopping.is_set():
+        # Stopped, not finished: the status a process ended by SIGTERM has, for a scheduler or a wrapper
+        sys.exit(128 + signal.SIGTERM)
 
 
 if __name__ == "__main__":

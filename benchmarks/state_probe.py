@@ -47,6 +47,11 @@ def removed_dimensions(env: gym.Env) -> tuple[int, ...]:
         # RemoveVelocity and RemovePosition drop their dimensions, ZeroDimensions zeroes them: both name them
         if isinstance(layer, (_DropDimensions, ZeroDimensions)):
             return tuple(layer.indices)
+        # The RL Zoo's MaskVelocityWrapper (its PendulumNoVel-v1 replaces ours once rl_zoo3 is imported) multiplies by
+        # a mask of zeros and ones
+        mask = getattr(layer, "mask", None)
+        if type(layer).__name__ == "MaskVelocityWrapper" and isinstance(mask, np.ndarray):
+            return tuple(int(index) for index in np.flatnonzero(mask == 0))
         layer = layer.env
     return ()
 
@@ -97,7 +102,7 @@ def ridge_r2(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, test_
     :param test_x: (m, d) inputs to score on
     :param test_y: (m, k) targets to score
     :param alpha: the ridge penalty, on standardised inputs, per training row
-    :return: (k,) the test R^2 of each target
+    :return: (k,) the test R^2 of each target (NaN for a target constant on the test rows, which has none)
     """
     mean, std = train_x.mean(axis=0), train_x.std(axis=0) + 1e-8
     fit_x = np.hstack([(train_x - mean) / std, np.ones((len(train_x), 1))])
@@ -106,8 +111,9 @@ def ridge_r2(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, test_
     penalty[-1, -1] = 0.0
     weights = np.linalg.solve(fit_x.T @ fit_x + penalty, fit_x.T @ train_y)
     residual = ((score_x @ weights - test_y) ** 2).sum(axis=0)
-    total = ((test_y - test_y.mean(axis=0)) ** 2).sum(axis=0) + 1e-12
-    return 1.0 - residual / total
+    total = ((test_y - test_y.mean(axis=0)) ** 2).sum(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(total > 1e-12, 1.0 - residual / np.maximum(total, 1e-300), np.nan)
 
 
 def probe(data: list[dict[str, np.ndarray]], alpha: float) -> dict[str, np.ndarray]:
@@ -140,7 +146,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 2:
         parser.error("--episodes must be at least 2: one to score the probe on, the others to fit it")
-    if (args.model.parent / "vecnormalize.pkl").is_file():
+    # Beside a checkpoint's model, or in the RL Zoo's run folder (<run>/<env>.zip and <run>/<env>/vecnormalize.pkl)
+    if any((folder / "vecnormalize.pkl").is_file() for folder in (args.model.parent, args.model.parent / args.env)):
         parser.error(f"{args.model} was trained with VecNormalize; the probe reads raw observations")
     th.set_num_threads(args.threads)
     model = ALGOS[args.algo].load(args.model, device="cpu")

@@ -856,8 +856,12 @@ def test_the_state_probe_scores_what_a_linear_map_recovers_and_names_the_removed
     data = state_probe.collect(model.policy, "PendulumNoVel-v1", episodes=2, noise=0.1, seed=5)
     assert len(data) == 2 and all(len(episode["state"]) == 200 for episode in data)
     first = data[0]
-    # PendulumNoVel-v1 zeroes the angular velocity, the third dimension, which the original's observation holds
+    # PendulumNoVel-v1 zeroes the angular velocity, the third dimension, which the original's observation holds: with
+    # our wrapper, or the RL Zoo's once rl_zoo3 is imported (which registers its own over ours)
     assert state_probe.removed_dimensions(gym.make("PendulumNoVel-v1")) == (2,)
+    from rl_zoo3.wrappers import MaskVelocityWrapper
+
+    assert state_probe.removed_dimensions(MaskVelocityWrapper(gym.make("Pendulum-v1"))) == (2,)
     assert first["observation"].shape == first["state"].shape == (200, 3)
     assert first["features"].shape == (200, model.policy.critic.features_extractor.features_dim)
     assert np.all(first["observation"][:, 2] == 0) and np.any(first["state"][:, 2] != 0)

@@ -244,7 +244,9 @@ def test_signals_write_a_checkpoint_now_and_a_stop_signal_ends_training_after_it
 TRAIN = [
     *("--algo", "mvrl", "--env", "Pendulum-v1", "--seed", "1", "-n", "600"),
     *("--eval-freq", "100", "--eval-episodes", "1", "--n-eval-envs", "1", "--log-interval", "-1", "--num-threads", "1"),
-    *("--hyperparams", "learning_starts:100", "buffer_size:1000", "policy_kwargs:dict(net_arch=[16])", "normalize:True"),
+    # A normalize dict, which the RL Zoo writes gamma into after reading it: the resume must still match
+    *("--hyperparams", "learning_starts:100", "buffer_size:1000", "policy_kwargs:dict(net_arch=[16])"),
+    "normalize:dict(norm_obs=True,norm_reward=False)",
 ]
 
 
@@ -294,7 +296,8 @@ def test_train_py_refuses_other_settings_and_takes_the_seed_of_its_checkpoint(tm
     refused = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path)
     assert refused.returncode != 0
     assert "hyperparams.learning_starts: 100 in the checkpoint, 50 now" in refused.stderr
-    assert "hyperparams.normalize: True in the checkpoint, unset now" in refused.stderr
+    assert "hyperparams.normalize.norm_obs: True in the checkpoint, unset now" in refused.stderr
+    assert "gamma" not in refused.stderr
     assert latest_checkpoint(folder).step == 600 and not list((tmp_path / "other").glob("mvrl/*/*.zip"))
     # A longer -n is no other setting: the finished run trains on
     longer = [*TRAIN[: TRAIN.index("-n") + 1], "800", *TRAIN[TRAIN.index("-n") + 2 :]]
@@ -346,14 +349,19 @@ def test_a_killed_job_resumes_from_its_last_checkpoint(tmp_path: Path):
 
 def test_sigterm_to_run_py_stops_its_jobs_after_a_checkpoint_and_the_rerun_resumes(tmp_path: Path):
     job = run.Job("mvrl", "Pendulum-v1", 1, 1_500, hyperparams=TINY, suite="resume", eval_freq=250)
+    after = run.Job("td3", "Pendulum-v1", 1, 1_500, hyperparams={"learning_starts": 100}, suite="resume", eval_freq=250)
     results, logs, folder = tmp_path / "results", tmp_path / "logs", run.checkpoint_folder(job, tmp_path / "results")
-    # run.py's local backend, as its main() sets it up: the signals passed on to the jobs
+    # run.py's own main(), on these two jobs
     child = (
-        "import signal, sys; sys.path.insert(0, sys.argv[1]); import run; from pathlib import Path; "
-        "signal.signal(signal.SIGTERM, run.forward_signal); "
+        "import sys; sys.path.insert(0, sys.argv[1]); import run; "
         "job = run.Job('mvrl', 'Pendulum-v1', 1, 1500, hyperparams=dict(learning_starts=100, buffer_size=2000, "
         "policy_kwargs=dict(net_arch=[16])), suite='resume', eval_freq=250); "
-        "sys.exit(run.run_local([job], Path(sys.argv[3]), Path(sys.argv[2]), 1, 1, checkpoint_freq=500))"
+        "after = run.Job('td3', 'Pendulum-v1', 1, 1500, hyperparams=dict(learning_starts=100), suite='resume', "
+        "eval_freq=250); "
+        "run.suite_jobs = lambda suite: [job, after]; "
+        "sys.argv = ['run.py', 'smoke', '--jobs', '1', '--results', sys.argv[3], '--logs', sys.argv[2], "
+        "'--checkpoint-freq', '500']; "
+        "run.main()"
     )
     process = subprocess.Popen(
         [sys.executable, "-c", child, str(BENCHMARKS), str(logs), str(results)],
@@ -364,22 +372,103 @@ def test_sigterm_to_run_py_stops_its_jobs_after_a_checkpoint_and_the_rerun_resum
     )
     try:
         _wait_for(lambda: latest_checkpoint(folder) is not None)
-        # To run.py alone: it passes the signal on to train.py, which writes a checkpoint at its next step and exits
-        process.send_signal(signal.SIGTERM)
+        # To the whole process group, as a scheduler or a stop sends it: train.py gets it directly and once more from
+        # run.py, and still writes a checkpoint at its next step before it exits
+        os.killpg(process.pid, signal.SIGTERM)
         stdout, _ = process.communicate(timeout=120)
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(process.pid, signal.SIGKILL)
-    assert process.returncode == 0, stdout
+    # Stopped, not finished: the status of a process ended by SIGTERM
+    assert process.returncode == 128 + signal.SIGTERM, stdout
     step = latest_checkpoint(folder).step
     # A checkpoint at the step the signal arrived, not only the periodic one at 500
     assert 500 < step < job.steps and step % 500 != 0
     assert f"stopped by SIGTERM, checkpoint at step {step}" in stdout
     assert not (results / job.folder / "run.json").exists()
+    # No job started after the signal
+    assert not (logs / after.folder).exists() and not (results / after.folder / "run.json").exists()
     assert run.run_local([job], results, logs, n_jobs=1, threads=1, checkpoint_freq=500) == 0
     record = json.loads((results / job.folder / "run.json").read_text())
     assert record["resumed_at"] == [step]
     assert list(np.load(results / job.folder / "evaluations.npz")["timesteps"]) == [250, 500, 750, 1000, 1250, 1500]
+
+
+class _Child:
+    """Stands for a train.py process: records the signals it is sent."""
+
+    def __init__(self) -> None:
+        self.signals: list[int] = []
+
+    def send_signal(self, number: int) -> None:
+        self.signals.append(number)
+
+
+def test_run_py_passes_sigusr1_to_checkpointing_jobs_only_and_starts_nothing_after_sigterm(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    checkpointing, plain = _Child(), _Child()
+    monkeypatch.setattr(run, "_children", {checkpointing: True, plain: False})
+    monkeypatch.setattr(run, "_stopping", run.threading.Event())
+    # SIGUSR1 would end a train.py that writes no checkpoints (it installs no handler for it)
+    run.forward_signal(signal.SIGUSR1, None)
+    assert checkpointing.signals == [signal.SIGUSR1] and plain.signals == []
+    run.forward_signal(signal.SIGTERM, None)
+    assert checkpointing.signals[-1] == plain.signals[-1] == signal.SIGTERM
+    job = run.Job("mvrl", "Pendulum-v1", 1, 1_000, hyperparams=TINY, suite="resume", eval_freq=250)
+    with pytest.raises(run.JobStopped, match="not started"):
+        run.run_job(job, tmp_path / "logs", checkpoint_freq=500, checkpoints=tmp_path)
+    assert not (tmp_path / "logs" / job.folder).exists()
+
+
+def test_handlers_left_by_a_learn_that_raised_are_put_back_and_a_late_second_stop_escalates(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    class Fails(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps == 50:
+                raise RuntimeError("an error in training")
+            return True
+
+    received: list[int] = []
+    original = signal.signal(signal.SIGUSR2, lambda number, frame: received.append(number))
+    try:
+        callback = ResumableCheckpointCallback(1_000, tmp_path, stop_signals=[signal.SIGUSR2])
+        model = _model(_env())
+        with pytest.raises(RuntimeError, match="an error in training"):
+            model.learn(100, callback=[Fails(), callback])
+        # SB3 does not end the callbacks of a learn() that raised: ours is still installed
+        assert signal.getsignal(signal.SIGUSR2) == callback._note_signal
+        # The same request delivered twice at once (to the group and passed on by a parent) is one request
+        os.kill(os.getpid(), signal.SIGUSR2)
+        os.kill(os.getpid(), signal.SIGUSR2)
+        assert received == [] and callback._received == signal.SIGUSR2
+        # A second request later, with no step to act on the first: the previous handler's way, which is put back
+        monkeypatch.setattr(ResumableCheckpointCallback, "ESCALATE_AFTER", 0.0)
+        os.kill(os.getpid(), signal.SIGUSR2)
+        _wait_for(lambda: received, seconds=10)
+        assert received == [signal.SIGUSR2] and signal.getsignal(signal.SIGUSR2) != callback._note_signal
+        # The next learn() installs its handler over the original, not over a stale one of ours, and puts it back
+        monkeypatch.setattr(ResumableCheckpointCallback, "ESCALATE_AFTER", 2.0)
+        handler = signal.getsignal(signal.SIGUSR2)
+        model.learn(100, callback=callback)
+        assert signal.getsignal(signal.SIGUSR2) is handler and callback.stopped_by is None
+    finally:
+        signal.signal(signal.SIGUSR2, original)
+
+
+def test_a_checkpoint_at_a_signal_leaves_training_bitwise_as_it_was(tmp_path: Path):
+    def trained(*callbacks: BaseCallback) -> dict[str, th.Tensor]:
+        model = _model(_env())
+        model.learn(300, callback=list(callbacks))
+        return model.policy.state_dict()
+
+    signalled = ResumableCheckpointCallback(200, tmp_path / "signalled", keep=10, save_signals=[signal.SIGUSR1])
+    with_signal = trained(_SendSignal({150: signal.SIGUSR1}), signalled)
+    assert (tmp_path / "signalled" / "step_150").is_dir()
+    without = trained(ResumableCheckpointCallback(200, tmp_path / "plain"))
+    assert with_signal.keys() == without.keys()
+    assert all(th.equal(with_signal[name], without[name]) for name in without)
 
 
 def test_dry_run_shows_the_checkpoint_step(tmp_path: Path):
@@ -455,9 +544,10 @@ def test_a_buffer_saved_before_n_steps_existed_loads_and_samples(tmp_path: Path)
 def test_the_seed_of_a_checkpoint_is_added_only_to_a_command_that_gives_none(tmp_path: Path):
     from sb3_mvrl.zoo.resume import seed_arguments
 
-    assert seed_arguments(["--algo", "mvrl"], tmp_path) == ["--algo", "mvrl"]
+    assert seed_arguments(["--algo", "mvrl"], None) == ["--algo", "mvrl"]
     _model(_env()).learn(100, callback=ResumableCheckpointCallback(100, tmp_path, settings={"seed": 7}))
-    assert seed_arguments(["--algo", "mvrl"], tmp_path) == ["--algo", "mvrl", "--seed", "7"]
+    checkpoint = latest_checkpoint(tmp_path)
+    assert seed_arguments(["--algo", "mvrl"], checkpoint) == ["--algo", "mvrl", "--seed", "7"]
     # A seed given in any form argparse reads as --seed is the command's own (a different one is then refused)
     for given in (["--seed", "3"], ["--seed=3"], ["--se", "3"], ["--see=3"]):
-        assert seed_arguments(given, tmp_path) == given
+        assert seed_arguments(given, checkpoint) == given

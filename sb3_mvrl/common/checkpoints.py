@@ -28,7 +28,9 @@ import pickle
 import random
 import shutil
 import signal
+import threading
 import time
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,13 +61,39 @@ class CheckpointMismatchError(ValueError):
     """A checkpoint was written by a run with other settings than the run that would resume from it."""
 
 
+def _plain(value: Any) -> Any:
+    # What JSON has no value for, as the same text in every process: sets sorted, classes and functions by name,
+    # arrays as lists, and an object whose repr shows its address (which differs from run to run) by its type
+    if isinstance(value, (set, frozenset)):
+        return sorted((_plain(item) if not isinstance(item, str) else item for item in value), key=repr)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, type) or callable(value):
+        return f"{getattr(value, '__module__', '?')}.{getattr(value, '__qualname__', type(value).__qualname__)}"
+    text = repr(value)
+    if " at 0x" in text:
+        return f"{type(value).__module__}.{type(value).__qualname__}"
+    return text
+
+
 def normalise_settings(settings: dict[str, Any]) -> dict[str, Any]:
     """
     :param settings: a run's settings (nested dicts of names to values)
-    :return: the same as plain JSON values, as a checkpoint stores them and compares them (keys sorted, anything that
-        is not a JSON value by its ``repr``)
+    :return: the same as plain JSON values, as a checkpoint stores them and compares them: keys as text, sorted;
+        tuples as lists; sets sorted; arrays as lists; classes and functions by their qualified name; anything else
+        that is not a JSON value by its ``repr`` (by its type when that shows a memory address)
     """
-    return json.loads(json.dumps(settings, sort_keys=True, default=repr))
+
+    def keys_as_text(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {str(name): keys_as_text(item) for name, item in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [keys_as_text(item) for item in value]
+        return value
+
+    return json.loads(json.dumps(keys_as_text(settings), sort_keys=True, default=_plain))
 
 
 def _flatten(settings: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -269,9 +297,11 @@ def _candidates(folder: Path) -> Iterator[Path]:
     yield from sorted(paths, key=lambda path: int(path.name[len(PREFIX) :]), reverse=True)
 
 
-def latest_checkpoint(folder: str | Path) -> Checkpoint | None:
+def latest_checkpoint(folder: str | Path, hashes: bool = True) -> Checkpoint | None:
     """
     :param folder: a checkpoint folder, as given to :class:`ResumableCheckpointCallback`
+    :param hashes: check every file's hash against the manifest, as a resume must (False: sizes only, enough to list
+        or to read a checkpoint's state without reading its replay buffer through)
     :return: its newest complete checkpoint (a torn one, whose files do not match its manifest, is passed over), or
         None when there is none
     """
@@ -279,7 +309,7 @@ def latest_checkpoint(folder: str | Path) -> Checkpoint | None:
     if not folder.is_dir():
         return None
     for path in _candidates(folder):
-        checkpoint = _complete(path)
+        checkpoint = _complete(path, hashes=hashes)
         if checkpoint is not None:
             return checkpoint
     return None
@@ -295,9 +325,14 @@ class ResumableCheckpointCallback(CheckpointCallback):
     A checkpoint is also written when training ends at a step that has none. The ``keep`` newest complete ones are
     kept, so that a torn newest one (a disk that lost its last write) still leaves one to resume from.
 
-    Signals are handled from the start of training to its end, in the main thread: the handler only notes the signal,
-    and the checkpoint is written at the next step, between two env steps. A signal checkpoint leaves the schedule of
-    the periodic ones and of the evaluations as it was.
+    Signals are handled from the start of training to its end (from the main thread only: elsewhere Python cannot
+    install a handler, and none is, with a warning). The handler only notes the signal; the checkpoint is written at
+    the next step, between two env steps. A signal checkpoint leaves the schedule of the periodic ones and of the
+    evaluations as it was. A stop signal repeated at least :attr:`ESCALATE_AFTER` seconds after the first, while that
+    one waits for its step (a step that hangs), goes to the previous handler: by default, the process ends. A repeat
+    within that time is the same request delivered twice (to a process group, and passed on by a parent) and is
+    ignored. If ``learn`` raises, the handlers of before are put back by :meth:`restore_signal_handlers` (and at the
+    next training start at the latest).
 
     :param save_freq: calls of the callback between two checkpoints (``env.step()`` calls: steps / n_envs)
     :param save_path: the checkpoint folder, one per run
@@ -310,6 +345,9 @@ class ResumableCheckpointCallback(CheckpointCallback):
         (:attr:`stopped_by` then names the signal)
     :param verbose: 1: print a line per checkpoint
     """
+
+    #: Seconds after which a repeated stop signal is a second request, not the first one delivered twice
+    ESCALATE_AFTER = 2.0
 
     def __init__(
         self,
@@ -339,6 +377,7 @@ class ResumableCheckpointCallback(CheckpointCallback):
         #: The stop signal that ended training after its checkpoint, None when training ran its course
         self.stopped_by: signal.Signals | None = None
         self._received: signal.Signals | None = None
+        self._received_at = 0.0
         self._previous_handlers: dict[signal.Signals, Any] = {}
         self._restored_n_envs: int | None = None
         self.resumed_at: list[int] = []
@@ -408,27 +447,47 @@ class ResumableCheckpointCallback(CheckpointCallback):
         self._started = time.monotonic()
         self.stopped_by = None
         self._received = None
-        for number in (*self.save_signals, *self.stop_signals):
-            self._previous_handlers[number] = signal.signal(number, self._note_signal)
+        # Left installed by a learn() that raised: the handlers of before that one are the ones to keep
+        self.restore_signal_handlers()
+        numbers = (*self.save_signals, *self.stop_signals)
+        if numbers and threading.current_thread() is not threading.main_thread():
+            warnings.warn(
+                "ResumableCheckpointCallback: training runs outside the main thread, where Python cannot install "
+                "signal handlers: save_signals and stop_signals are not handled in this run.",
+                stacklevel=2,
+            )
+            return
+        for number in numbers:
+            previous = signal.signal(number, self._note_signal)
+            # None: a handler installed outside Python, which cannot be put back; ours: never the one to go back to
+            unusable = previous is None or previous == self._note_signal
+            self._previous_handlers[number] = signal.SIG_DFL if unusable else previous
 
     def _note_signal(self, number: int, frame: FrameType | None) -> None:
         received = signal.Signals(number)
         if self._received in self.stop_signals and received in self.stop_signals:
-            # A second stop signal before the first was acted on (a step that hangs, or training that ended in an
-            # error): the previous handler's way, by default an exit now
-            self._restore_handlers()
+            if time.monotonic() - self._received_at < self.ESCALATE_AFTER:
+                return
+            # A second stop request while the first waits for its step: the previous handler's way, by default an exit
+            self.restore_signal_handlers()
             signal.raise_signal(received)
             return
         # A stop signal outranks a save signal that came before it in the same step
         if self._received not in self.stop_signals:
             self._received = received
+            self._received_at = time.monotonic()
 
-    def _restore_handlers(self) -> None:
+    def restore_signal_handlers(self) -> None:
+        """
+        Put back the signal handlers of before training started (done when training ends; call it after a ``learn``
+        that raised, whose end SB3 does not signal to callbacks).
+        """
         for number, handler in self._previous_handlers.items():
             signal.signal(number, handler)
         self._previous_handlers.clear()
 
     def _on_step(self) -> bool:
+        # Python runs signal handlers between bytecodes of the main thread: none runs inside this tuple swap
         received, self._received = self._received, None
         if received is not None or self.n_calls % self.save_freq == 0:
             checkpoint = self.save()
@@ -444,7 +503,10 @@ class ResumableCheckpointCallback(CheckpointCallback):
             if self.num_timesteps != self._last_saved_step:
                 self.save()
         finally:
-            self._restore_handlers()
+            self.restore_signal_handlers()
+            # A stop asked for after the last step (during the last update or the final save) is still a stop
+            if self.stopped_by is None and self._received in self.stop_signals:
+                self.stopped_by = self._received
 
     def save(self) -> Checkpoint:
         """

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from sb3_mvrl.common.checkpoints import latest_checkpoint
 from sb3_mvrl.zoo import resume
 from sb3_mvrl.zoo.registration import loading_for_inference, register
 
@@ -51,9 +52,14 @@ def train() -> None:
         return
     if ours.checkpoint_dir is None:
         raise SystemExit("--checkpoint-freq needs --checkpoint-dir: the folder where the run's checkpoints go.")
-    sys.argv[1:] = resume.seed_arguments(sys.argv[1:], ours.checkpoint_dir)
+    # Looked up once: each look reads the replay buffer through to check its hash
+    checkpoint = latest_checkpoint(ours.checkpoint_dir)
+    sys.argv[1:] = resume.seed_arguments(sys.argv[1:], checkpoint)
     manager = functools.partial(
-        resume.ResumableExperimentManager, checkpoint_freq=ours.checkpoint_freq, checkpoint_dir=ours.checkpoint_dir
+        resume.ResumableExperimentManager,
+        checkpoint_freq=ours.checkpoint_freq,
+        checkpoint_dir=ours.checkpoint_dir,
+        checkpoint=checkpoint,
     )
     original = zoo_train.ExperimentManager
     zoo_train.ExperimentManager = manager  # type: ignore[misc]

@@ -15,7 +15,6 @@ sends before it preempts a job) writes one and exits with status 143 (128 + 15),
 import argparse
 import signal
 import sys
-from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_mvrl.common.checkpoints import Checkpoint, ResumableCheckpointCallback, latest_checkpoint
+from sb3_mvrl.common.checkpoints import Checkpoint, ResumableCheckpointCallback, normalise_settings
 
 # Signals that write a checkpoint and let training go on, and those that stop it after one (SIGUSR1 is POSIX only)
 SAVE_SIGNALS = tuple(getattr(signal, name) for name in ("SIGUSR1",) if hasattr(signal, name))
@@ -52,17 +51,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def seed_arguments(argv: list[str], checkpoint_dir: Path) -> list[str]:
+def seed_arguments(argv: list[str], checkpoint: Checkpoint | None) -> list[str]:
     """
     :param argv: the command line of ``train.py``, without the checkpoint options
-    :param checkpoint_dir: the run's checkpoint folder
+    :param checkpoint: the checkpoint the run resumes from (None: a fresh run)
     :return: ``argv``, with ``--seed`` of the checkpoint added when it gives none (the RL Zoo would draw a random one,
         and the resume would be refused for it)
     """
     # argparse takes any unambiguous prefix: of the RL Zoo's options, "--se" and longer name only --seed
     if any(len(name) >= 4 and "--seed".startswith(name) for name in (argument.split("=", 1)[0] for argument in argv)):
         return argv
-    checkpoint = latest_checkpoint(checkpoint_dir)
     settings = None if checkpoint is None else checkpoint.settings()
     if settings is None or "seed" not in settings:
         return argv
@@ -76,10 +74,12 @@ class ResumableExperimentManager(ExperimentManager):
     :param args: as ``ExperimentManager``
     :param checkpoint_freq: steps between two checkpoints
     :param checkpoint_dir: the run's checkpoint folder
+    :param checkpoint: its newest complete checkpoint, as the caller found it (each look reads the replay buffer
+        through to check its hash), or None for a fresh run
     :param kwargs: as ``ExperimentManager``
     """
 
-    def __init__(self, *args: Any, checkpoint_freq: int, checkpoint_dir: Path, **kwargs: Any):
+    def __init__(self, *args: Any, checkpoint_freq: int, checkpoint_dir: Path, checkpoint: Checkpoint | None, **kwargs: Any):
         super().__init__(*args, **kwargs)
         if self.optimize_hyperparameters:
             raise ValueError("--checkpoint-freq resumes a training run; it does not apply to -optimize: leave it out.")
@@ -87,7 +87,7 @@ class ResumableExperimentManager(ExperimentManager):
             raise ValueError("--checkpoint-freq resumes from its own checkpoints: leave out --trained-agent (-i).")
         self.checkpoint_freq = checkpoint_freq
         self.checkpoint_dir = Path(checkpoint_dir)
-        self.checkpoint: Checkpoint | None = latest_checkpoint(self.checkpoint_dir)
+        self.checkpoint = checkpoint
         self.checkpoint_callback: ResumableCheckpointCallback | None = None
         self.settings: dict[str, Any] | None = None
         if self.checkpoint is not None:
@@ -98,17 +98,21 @@ class ResumableExperimentManager(ExperimentManager):
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         hyperparams, saved_hyperparams = super().read_hyperparameters()
-        # What makes the run: n_timesteps is left out, so that a finished run can be trained on for longer
-        self.settings = {
+        # What makes the run: n_timesteps is left out, so that a finished run can be trained on for longer. Taken as
+        # plain values now: the RL Zoo later writes into some of these objects (gamma into a normalize dict)
+        settings: dict[str, Any] = {
             "algo": self.algo,
             "env": self.env_name.gym_id,
             "seed": self.seed,
-            "hyperparams": OrderedDict((name, value) for name, value in saved_hyperparams.items() if name != "n_timesteps"),
+            "hyperparams": {name: value for name, value in saved_hyperparams.items() if name != "n_timesteps"},
             "env_kwargs": self.env_kwargs,
             "eval_freq": self.eval_freq,
             "n_eval_episodes": self.n_eval_episodes,
             "n_eval_envs": self.n_eval_envs,
         }
+        if self.eval_env_kwargs and self.eval_env_kwargs != self.env_kwargs:
+            settings["eval_env_kwargs"] = self.eval_env_kwargs
+        self.settings = normalise_settings(settings)
         if self.checkpoint is not None:
             # Before any env or model is built
             self.checkpoint.check_settings(self.settings)
@@ -162,6 +166,14 @@ class ResumableExperimentManager(ExperimentManager):
             raise SystemExit(128 + int(callback.stopped_by))
 
     def _learn(self, model: BaseAlgorithm) -> None:
+        try:
+            self._learn_from_checkpoint(model)
+        finally:
+            # SB3 tells callbacks nothing of a learn() that raised (the RL Zoo catches KeyboardInterrupt and saves)
+            if self.checkpoint_callback is not None:
+                self.checkpoint_callback.restore_signal_handlers()
+
+    def _learn_from_checkpoint(self, model: BaseAlgorithm) -> None:
         if self.checkpoint is None:
             super().learn(model)
             return
