@@ -199,6 +199,41 @@ def setting_rule_line(runs: list[Run]) -> str:
     )
 
 
+def probe_lines(runs: list[Run], probes: Path) -> list[str]:
+    """
+    :param runs: every run of the suite
+    :param probes: ``state_probe.jsonl``
+    :return: Markdown rows of the state-probe records of the runs' final models (none: no row)
+    """
+    records = [json.loads(line) for line in probes.read_text().splitlines() if line] if probes.is_file() else []
+    finished = {f"long/{run.name}/{run.record['env']}_{run.record['seed']}": run for run in runs}
+    rows = []
+    for record in records:
+        run = finished.get(record.get("run") or "")
+        if run is None or record["num_timesteps"] != run.record["steps"]:
+            continue
+        r2 = record["r2"]
+        rows.append(
+            f"| {record['run'].removeprefix('long/')} | {r2['features']['removed']:.3f} | "
+            f"{r2['two_observations']['removed']:.3f} | {r2['observation']['removed']:.3f} | {record['steps']} |"
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "### Does the representation hold the state?",
+        "",
+        "`benchmarks/state_probe.py` on each finished run's final model: the held-out R^2 of a linear probe to the "
+        "dimensions the task removes, from the actor's features, from the last two observations and from the "
+        "observation alone, on the states of the model's own policy (its deterministic action plus noise 0.1; the "
+        "last of 4 episodes held out).",
+        "",
+        "| run | features | two observations | observation | probe steps |",
+        "|---|---|---|---|---|",
+        *rows,
+    ]
+
+
 def scale_records(folder: Path) -> list[dict]:
     """
     :param folder: a run's results folder
@@ -256,6 +291,7 @@ def long_section(results: Path, docs: Path) -> str:
         reference = zoo_reference(env)
         if reference is not None:
             lines += ["", f"The dashed line: {reference[0]}, {reference[1]:.0f}; a reference line, not a baseline."]
+    lines += probe_lines(runs, results.parent / "state_probe.jsonl")
     scaled = [(folder, scale_records(folder)) for folder in sorted(results.glob("*/*")) if scale_records(folder)]
     if scaled:
         lines += [

@@ -12,6 +12,8 @@ well; one whose features probe badly does not recover the state.
 
     python benchmarks/state_probe.py --model run/HalfCheetahNoVel-v5.zip --env HalfCheetahNoVel-v5 --algo mvrl
     python benchmarks/state_probe.py --model run/checkpoint/step_500000/model.zip --env HalfCheetahNoVel-v5 --record
+    python benchmarks/state_probe.py --model LOGS/long/mvrl/HalfCheetahNoVel-v5_1/mvrl/HalfCheetahNoVel-v5_1/\
+HalfCheetahNoVel-v5.zip --env HalfCheetahNoVel-v5 --record --run long/mvrl/HalfCheetahNoVel-v5_1
 
 Models trained with VecNormalize are refused: the probe reads raw observations.
 """
@@ -143,6 +145,12 @@ def main() -> None:
     parser.add_argument("--alpha", type=float, default=1e-3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--record", action="store_true", help=f"append the result to {RESULTS.name}")
+    parser.add_argument(
+        "--run",
+        default=None,
+        help="the benchmark run the model is the final model of, as its results folder (long/mvrl/HalfCheetahNoVel-v5_1): "
+        "report.py long then shows the record with the run",
+    )
     args = parser.parse_args()
     if args.episodes < 2:
         parser.error("--episodes must be at least 2: one to score the probe on, the others to fit it")
@@ -163,6 +171,7 @@ def main() -> None:
             RESULTS,
             {
                 "model": str(args.model),
+                "run": args.run,
                 "num_timesteps": int(model.num_timesteps),
                 "env": args.env,
                 "algo": args.algo,

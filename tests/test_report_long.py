@@ -115,3 +115,21 @@ def test_the_per_task_setting_rule_needs_both_shares_of_td3(tmp_path: Path):
     assert "**passes on seed 1**: to be confirmed on tuning seed 100" in line and "0.900× TD3 on the final return" in line, (
         line
     )
+
+
+def test_the_state_probe_of_a_final_model_is_shown_with_its_run(tmp_path: Path):
+    results, docs = tmp_path / "long", tmp_path / "docs"
+    docs.mkdir()
+    fake_long_run(results, "mvrl", "HalfCheetahNoVel-v5", 1, [500.0] * 50)
+    r2 = {"features": {"removed": 0.95}, "two_observations": {"removed": 0.91}, "observation": {"removed": 0.66}}
+    records = [
+        # The final model's record, one of a checkpoint before the end, one of a run not in the suite's results
+        {"run": "long/mvrl/HalfCheetahNoVel-v5_1", "num_timesteps": 1_000_000, "steps": 4000, "r2": r2},
+        {"run": "long/mvrl/HalfCheetahNoVel-v5_1", "num_timesteps": 400_000, "steps": 4000, "r2": r2},
+        {"run": "long/mvrl/HopperNoVel-v5_1", "num_timesteps": 1_000_000, "steps": 4000, "r2": r2},
+        {"run": None, "num_timesteps": 1_000_000, "steps": 4000, "r2": r2},
+    ]
+    (tmp_path / "state_probe.jsonl").write_text("".join(json.dumps(record) + "\n" for record in records))
+    section = report_long.long_section(results, docs)
+    rows = [line for line in section.splitlines() if line.startswith("| mvrl/")]
+    assert rows == ["| mvrl/HalfCheetahNoVel-v5_1 | 0.950 | 0.910 | 0.660 | 4000 |"]
