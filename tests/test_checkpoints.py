@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -315,13 +316,18 @@ def _wait_for(predicate, seconds: float = 120) -> None:
         time.sleep(0.05)
 
 
+def _tiny_job(steps: int, eval_freq: int) -> tuple[run.Job, str]:
+    """A tiny MVRL job of the runner, and the Python that builds the same job in a child process."""
+    arguments = f"'mvrl', 'Pendulum-v1', 1, {steps}, hyperparams={TINY!r}, suite='resume', eval_freq={eval_freq}"
+    return run.Job("mvrl", "Pendulum-v1", 1, steps, hyperparams=TINY, suite="resume", eval_freq=eval_freq), arguments
+
+
 def test_a_killed_job_resumes_from_its_last_checkpoint(tmp_path: Path):
-    job = run.Job("mvrl", "Pendulum-v1", 1, 1_200, hyperparams=TINY, suite="resume", eval_freq=200)
+    job, arguments = _tiny_job(1_200, 200)
     results, logs, folder = tmp_path / "results", tmp_path / "logs", run.checkpoint_folder(job, tmp_path / "results")
     child = (
         "import sys; sys.path.insert(0, sys.argv[1]); import run; from pathlib import Path; "
-        "job = run.Job('mvrl', 'Pendulum-v1', 1, 1200, hyperparams=dict(learning_starts=100, buffer_size=2000, "
-        "policy_kwargs=dict(net_arch=[16])), suite='resume', eval_freq=200); "
+        f"job = run.Job({arguments}); "
         "run.run_job(job, Path(sys.argv[2]), checkpoint_freq=300, checkpoints=Path(sys.argv[3]))"
     )
     process = subprocess.Popen(
@@ -348,16 +354,15 @@ def test_a_killed_job_resumes_from_its_last_checkpoint(tmp_path: Path):
 
 
 def test_sigterm_to_run_py_stops_its_jobs_after_a_checkpoint_and_the_rerun_resumes(tmp_path: Path):
-    job = run.Job("mvrl", "Pendulum-v1", 1, 1_500, hyperparams=TINY, suite="resume", eval_freq=250)
-    after = run.Job("td3", "Pendulum-v1", 1, 1_500, hyperparams={"learning_starts": 100}, suite="resume", eval_freq=250)
+    job, arguments = _tiny_job(1_500, 250)
+    # A second job, with another name, that must not start after the signal
+    after = replace(job, name="after")
     results, logs, folder = tmp_path / "results", tmp_path / "logs", run.checkpoint_folder(job, tmp_path / "results")
     # run.py's own main(), on these two jobs
     child = (
-        "import sys; sys.path.insert(0, sys.argv[1]); import run; "
-        "job = run.Job('mvrl', 'Pendulum-v1', 1, 1500, hyperparams=dict(learning_starts=100, buffer_size=2000, "
-        "policy_kwargs=dict(net_arch=[16])), suite='resume', eval_freq=250); "
-        "after = run.Job('td3', 'Pendulum-v1', 1, 1500, hyperparams=dict(learning_starts=100), suite='resume', "
-        "eval_freq=250); "
+        "import dataclasses, sys; sys.path.insert(0, sys.argv[1]); import run; "
+        f"job = run.Job({arguments}); "
+        "after = dataclasses.replace(job, name='after'); "
         "run.suite_jobs = lambda suite: [job, after]; "
         "sys.argv = ['run.py', 'smoke', '--jobs', '1', '--results', sys.argv[3], '--logs', sys.argv[2], "
         "'--checkpoint-freq', '500']; "
