@@ -859,7 +859,16 @@ def test_the_state_probe_scores_what_a_linear_map_recovers_and_names_the_removed
     # PendulumNoVel-v1 zeroes the angular velocity, the third dimension, which the original's observation holds: with
     # our wrapper, or the RL Zoo's once rl_zoo3 is imported (which registers its own over ours)
     assert state_probe.removed_dimensions(gym.make("PendulumNoVel-v1")) == (2,)
-    from rl_zoo3.wrappers import MaskVelocityWrapper
+
+    class MaskVelocityWrapper(gym.ObservationWrapper):
+        """The RL Zoo's wrapper as the probe reads it (importing rl_zoo3 here would patch gymnasium for later tests)."""
+
+        def __init__(self, env: gym.Env):
+            super().__init__(env)
+            self.mask = np.array([1.0, 1.0, 0.0], dtype=np.float32)
+
+        def observation(self, observation: np.ndarray) -> np.ndarray:
+            return observation * self.mask
 
     assert state_probe.removed_dimensions(MaskVelocityWrapper(gym.make("Pendulum-v1"))) == (2,)
     assert first["observation"].shape == first["state"].shape == (200, 3)

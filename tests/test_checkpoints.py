@@ -544,15 +544,3 @@ def test_a_buffer_saved_before_n_steps_existed_loads_and_samples(tmp_path: Path)
         # The model's settings, as for cluster_sample_ratio
         assert (loaded.replay_buffer.n_steps, loaded.replay_buffer.gamma) == (n_steps, loaded.gamma)
         assert (loaded.replay_buffer.sample(8).last is None) is (n_steps == 1)
-
-
-def test_the_seed_of_a_checkpoint_is_added_only_to_a_command_that_gives_none(tmp_path: Path):
-    from sb3_mvrl.zoo.resume import seed_arguments
-
-    assert seed_arguments(["--algo", "mvrl"], None) == ["--algo", "mvrl"]
-    _model(_env()).learn(100, callback=ResumableCheckpointCallback(100, tmp_path, settings={"seed": 7}))
-    checkpoint = latest_checkpoint(tmp_path)
-    assert seed_arguments(["--algo", "mvrl"], checkpoint) == ["--algo", "mvrl", "--seed", "7"]
-    # A seed given in any form argparse reads as --seed is the command's own (a different one is then refused)
-    for given in (["--seed", "3"], ["--seed=3"], ["--se", "3"], ["--see=3"]):
-        assert seed_arguments(given, checkpoint) == given

@@ -444,3 +444,18 @@ def test_train_continues_with_the_replay_buffer_and_its_windows(tmp_path: Path):
     for t in range(1, 300):
         for k in range(1, int(expected[t].sum()) + 1):
             np.testing.assert_array_equal(window[t, 4 - k], after.observations[t - k, 0])
+
+
+def test_the_seed_of_a_checkpoint_is_added_only_to_a_command_that_gives_none(tmp_path: Path):
+    # Imported here, as the RL Zoo is in this file: importing rl_zoo3 patches gymnasium for the tests after it
+    from sb3_mvrl.common.checkpoints import ResumableCheckpointCallback, latest_checkpoint
+    from sb3_mvrl.zoo.resume import seed_arguments
+
+    assert seed_arguments(["--algo", "mvrl"], None) == ["--algo", "mvrl"]
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", learning_starts=50, buffer_size=200, policy_kwargs={"net_arch": [16]})
+    model.learn(100, callback=ResumableCheckpointCallback(100, tmp_path, settings={"seed": 7}))
+    checkpoint = latest_checkpoint(tmp_path)
+    assert seed_arguments(["--algo", "mvrl"], checkpoint) == ["--algo", "mvrl", "--seed", "7"]
+    # A seed given in any form argparse reads as --seed is the command's own (a different one is then refused)
+    for given in (["--seed", "3"], ["--seed=3"], ["--se", "3"], ["--see=3"]):
+        assert seed_arguments(given, checkpoint) == given
