@@ -198,6 +198,44 @@ def test_a_resume_with_other_settings_is_refused_before_training(tmp_path: Path)
     assert td3.num_timesteps == 100
 
 
+def test_settings_are_stored_as_the_same_plain_values_in_every_process():
+    class Option:
+        pass
+
+    settings = {
+        "views": {"present", "history", "future"},
+        "activation_fn": th.nn.ReLU,
+        "schedule": np.float32(0.5),
+        "sizes": np.array([400, 300]),
+        "net_arch": (400, 300),
+        "option": Option(),
+        3: "an int key",
+    }
+    plain = checkpoints.normalise_settings(settings)
+    # Sets sorted (their order changes with the hash seed), classes by name, an instance by its type, not its address
+    assert plain["views"] == ["future", "history", "present"]
+    assert plain["activation_fn"] == "torch.nn.modules.activation.ReLU"
+    assert plain["schedule"] == 0.5 and plain["sizes"] == [400, 300] and plain["net_arch"] == [400, 300]
+    assert plain["option"].endswith("Option") and "0x" not in plain["option"] and plain["3"] == "an int key"
+    assert checkpoints.normalise_settings(plain) == plain
+    # The same settings in another process, with another hash seed, store the same values
+    code = (
+        "import json, sys; sys.path.insert(0, sys.argv[1]); from sb3_mvrl.common.checkpoints import normalise_settings; "
+        "print(json.dumps(normalise_settings({'views': {'present', 'history', 'future', 'a', 'b', 'c'}})))"
+    )
+    outputs = {
+        subprocess.run(
+            [sys.executable, "-c", code, str(ROOT)],
+            capture_output=True,
+            text=True,
+            check=True,
+            env={**os.environ, "PYTHONHASHSEED": seed},
+        ).stdout
+        for seed in ("1", "2", "3")
+    }
+    assert len(outputs) == 1
+
+
 class _SendSignal(BaseCallback):
     """Sends this process a signal at the given steps, as a user or a scheduler would."""
 
