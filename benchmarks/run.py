@@ -994,7 +994,8 @@ def main() -> None:
     if args.dry_run:
         for job in jobs:
             state = statuses[job]
-            checkpoint = latest_checkpoint(checkpoint_folder(job, checkpoints)) if state != "done" else None
+            # Sizes only: a listing need not read every replay buffer through
+            checkpoint = latest_checkpoint(checkpoint_folder(job, checkpoints), hashes=False) if state != "done" else None
             if checkpoint is not None:
                 state = f"{state} (checkpoint at step {checkpoint.step})"
             print(f"{state}  {job.folder}  {job.steps} steps  {job.hyperparams or ''}")
