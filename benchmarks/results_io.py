@@ -4,6 +4,7 @@ import json
 import os
 import platform
 import subprocess
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,34 @@ def machine_details() -> str:
     except OSError:
         pass
     return f"{platform.platform()}, {processor or 'unknown processor'}, nproc={os.cpu_count()}"
+
+
+# What a run's numbers depend on beyond the code: the same commit and seed part after a few thousand updates on another
+# processor or another release of these (docs/benchmarks.md, "Reproducing a run")
+PACKAGES = ("torch", "stable_baselines3", "rl_zoo3", "gymnasium", "mujoco", "numpy")
+
+
+def processor() -> str:
+    """The processor's model name and whether it has AVX-512, on which float results of the same code can differ."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            lines = cpuinfo.readlines()
+    except OSError:
+        return platform.processor() or "unknown"
+    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+    flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), [])
+    return f"{names[0] if names else 'unknown'}, {'avx512f' if 'avx512f' in flags else 'no avx512f'}"
+
+
+def packages() -> dict[str, str]:
+    """:return: the installed version of each of ``PACKAGES``, ``absent`` for one that is not installed"""
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = "absent"
+    return versions
 
 
 CHECKOUT = Path(__file__).resolve().parent.parent

@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 import yaml
-from results_io import commit, machine
+from results_io import commit, machine, packages, processor
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_mvrl.common import defaults
@@ -677,6 +677,8 @@ def run_job(
         "threads": threads,
         "commit": commit(root),
         "machine": machine(),
+        "processor": processor(),
+        "packages": packages(),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     if job.algo == "mvrl":

@@ -12,6 +12,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 import yaml
 
 from sb3_mvrl import MVRL
@@ -19,6 +20,7 @@ from sb3_mvrl.mvrl.policies import MultiViewPolicy
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
+import results_io  # noqa: E402
 import run  # noqa: E402
 
 
@@ -262,6 +264,12 @@ def test_run_local_counts_any_failure_and_gives_the_job_back(tmp_path: Path, mon
     assert not any(tmp_path.iterdir())
 
 
+def test_library_versions_are_read_from_the_installed_distributions(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(results_io, "PACKAGES", ("torch", "numpy", "no-such-distribution"))
+    assert results_io.packages() == {"torch": th.__version__, "numpy": np.__version__, "no-such-distribution": "absent"}
+    assert results_io.processor().endswith(("avx512f", "no avx512f"))
+
+
 def test_ray_backend_runs_a_suite(tmp_path: Path):
     pytest.importorskip("ray")
     jobs = run.suite_jobs("smoke")
@@ -278,6 +286,9 @@ def test_ray_backend_runs_a_suite(tmp_path: Path):
         assert (record["algo"], record["seed"], record["steps"], record["threads"]) == (job.algo, 1, 400, 1)
         # The commit is the driver's (a cluster's workers have no .git), and the job's claim is given back
         assert record["commit"] == driver_commit and not (folder / run.RUNNING).exists()
+        # What else the numbers depend on: the processor and the libraries, as installed where the job ran
+        assert record["processor"] == results_io.processor() and record["packages"] == results_io.packages()
+        assert record["packages"]["torch"] == th.__version__ and set(record["packages"]) == set(results_io.PACKAGES)
         # MVRL's record says how often it clustered: never by default, every 40 steps with clustering on
         assert record.get("n_clusterings") == {"td3": None, "mvrl": 0, "mvrl_clustering": 10}[job.name or job.algo]
         config = dict(yaml.load((folder / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
