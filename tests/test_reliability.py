@@ -1,4 +1,5 @@
-"""One rule for episode starts and non-finite input in training and predict, n-step returns, SB3's error classes."""
+"""One rule for episode starts and non-finite input in training and predict, n-step returns, SB3's error classes, and
+evaluation that leaves training alone."""
 
 from pathlib import Path
 
@@ -204,3 +205,22 @@ def test_n_steps_reach_the_buffer_from_the_model_only():
     assert (model.replay_buffer.n_steps, model.replay_buffer.gamma) == (2, 0.9)
     # A one-step model builds its buffer exactly as before n_steps existed
     assert "n_steps" not in MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", buffer_size=100).replay_buffer_kwargs
+
+
+@pytest.mark.parametrize("algo_class", [MVRL, MVSAC])
+def test_deterministic_evaluation_during_training_leaves_training_unchanged(algo_class, tmp_path: Path):
+    # The RL Zoo evaluates every eval_freq steps: the schedule must not move the parameters a run ends with
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    def trained(evaluate: bool) -> dict[str, th.Tensor]:
+        model = algo_class("MlpMultiViewPolicy", "PendulumNoVel-v1", **TINY)
+        env = gym.make("PendulumNoVel-v1")
+        callback = EvalCallback(env, eval_freq=80, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
+        model.learn(200, callback=callback if evaluate else None)
+        # Two evaluations, both after updates started (learning_starts=50)
+        assert len(callback.evaluations_timesteps) == (2 if evaluate else 0)
+        return model.policy.state_dict()
+
+    with_evaluation, without = trained(True), trained(False)
+    assert with_evaluation.keys() == without.keys()
+    assert all(th.equal(with_evaluation[name], without[name]) for name in without)
