@@ -26,21 +26,35 @@ def machine_details() -> str:
     return f"{platform.platform()}, {processor or 'unknown processor'}, nproc={os.cpu_count()}"
 
 
-# What a run's numbers depend on beyond the code: the same commit and seed part after a few thousand updates on another
-# processor or another release of these (docs/benchmarks.md, "Reproducing a run")
+# What a run's numbers depend on beyond the code and the seed: the same command can part after a few updates on a
+# machine whose arithmetic differs, and may with other releases of these (docs/benchmarks.md, "Reproducing a run")
 PACKAGES = ("torch", "stable_baselines3", "rl_zoo3", "gymnasium", "mujoco", "numpy")
 
 
-def processor() -> str:
-    """The processor's model name and whether it has AVX-512, on which float results of the same code can differ."""
+def processor(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+    """
+    The processor as far as float results go: its model name, vendor, family, model and stepping, whether it has
+    AVX-512, and the instruction set that torch dispatches its CPU kernels to.
+
+    :param cpuinfo: the file that describes the processors (Linux's); where it cannot be read, only what
+        ``platform`` and torch say
+    :return: e.g. ``AMD EPYC (AuthenticAMD/26/2/1), avx512f, torch AVX512``
+    """
+    import torch as th
+
+    capability = f"torch {th.backends.cpu.get_cpu_capability()}"
     try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            lines = cpuinfo.readlines()
+        lines = Path(cpuinfo).read_text().splitlines()
     except OSError:
-        return platform.processor() or "unknown"
-    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
-    flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), [])
-    return f"{names[0] if names else 'unknown'}, {'avx512f' if 'avx512f' in flags else 'no avx512f'}"
+        return f"{platform.processor() or 'unknown'}, avx512f unknown, {capability}"
+    fields: dict[str, str] = {}
+    for line in lines:
+        key, _, value = line.partition(":")
+        # The first processor's entry: every core of one machine has the same
+        fields.setdefault(key.strip(), value.strip())
+    identity = "/".join(fields.get(key, "?") for key in ("vendor_id", "cpu family", "model", "stepping"))
+    avx512 = "avx512f" if "avx512f" in fields.get("flags", "").split() else "no avx512f"
+    return f"{fields.get('model name', 'unknown')} ({identity}), {avx512}, {capability}"
 
 
 def packages() -> dict[str, str]:

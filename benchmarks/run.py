@@ -3,8 +3,8 @@ Run a benchmark suite: every (algorithm, env, seed) job of the suite through the
 hyperparameters of ``hyperparams/ALGO.yml`` and the RL Zoo's evaluation (deterministic, every 5k steps, 10
 episodes on a separate env).
 
-Each finished job leaves its ``evaluations.npz``, ``config.yml`` and a ``run.json`` (commit, machine, threads,
-wall time, final and last-5 returns, and for MVRL how many times it clustered) in
+Each finished job leaves its ``evaluations.npz``, ``config.yml`` and a ``run.json`` (commit, machine, processor,
+library versions, threads, wall time, final and last-5 returns, and for MVRL how many times it clustered) in
 ``benchmarks/results/<algo>/<env_id>_<seed>/`` (a suite with variants, such as ``tuning``, in
 ``benchmarks/results/<suite>/<variant>/<env_id>_<seed>/``). A job whose ``run.json`` exists is skipped, so a suite
 can be run over several sittings; ``--dry-run`` lists the jobs and what is done. A ``run.json`` that recorded other
@@ -570,6 +570,24 @@ def checkpointing(job: Job, checkpoint_freq: int) -> bool:
     return 0 < checkpoint_freq < job.steps
 
 
+def train_command(job: Job, log_folder: Path, threads: int, root: Path) -> list[str]:
+    """
+    :param job: the job
+    :param log_folder: the RL Zoo log folder of the run
+    :param threads: torch threads
+    :param root: the checkout whose ``train.py`` runs
+    :return: the ``train.py`` command line of the job, without checkpoints
+    """
+    return [
+        sys.executable,
+        str(root / "train.py"),
+        *("--algo", job.algo, "--env", job.env, "--seed", str(job.seed), "-n", str(job.steps)),
+        *("--eval-freq", str(job.eval_freq), "--eval-episodes", "10", "--n-eval-envs", "1"),
+        *("--num-threads", str(threads), "-f", str(log_folder), "--log-interval", "-1"),
+        *hyperparams_arguments(job),
+    ]
+
+
 def run_job(
     job: Job,
     logs: Path,
@@ -611,15 +629,7 @@ def run_job(
         resumed_from = latest_checkpoint(folder, hashes=False)
         if resumed_from is not None:
             seconds_before = float(resumed_from.state()["seconds"])
-    command = [
-        sys.executable,
-        str(root / "train.py"),
-        *("--algo", job.algo, "--env", job.env, "--seed", str(job.seed), "-n", str(job.steps)),
-        *("--eval-freq", str(job.eval_freq), "--eval-episodes", "10", "--n-eval-envs", "1"),
-        *("--num-threads", str(threads), "-f", str(log_folder), "--log-interval", "-1"),
-        *hyperparams_arguments(job),
-        *checkpoint_arguments,
-    ]
+    command = [*train_command(job, log_folder, threads, root), *checkpoint_arguments]
     start = time.monotonic()
     passed = () if lock is None else (lock,)
     with _children_lock:

@@ -267,7 +267,17 @@ def test_run_local_counts_any_failure_and_gives_the_job_back(tmp_path: Path, mon
 def test_library_versions_are_read_from_the_installed_distributions(monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setattr(results_io, "PACKAGES", ("torch", "numpy", "no-such-distribution"))
     assert results_io.packages() == {"torch": th.__version__, "numpy": np.__version__, "no-such-distribution": "absent"}
-    assert results_io.processor().endswith(("avx512f", "no avx512f"))
+
+
+def test_the_processor_is_named_with_what_its_arithmetic_depends_on(tmp_path: Path):
+    torch_isa = f"torch {th.backends.cpu.get_cpu_capability()}"
+    entry = "processor\t: {}\nvendor_id\t: GenuineX\ncpu family\t: 6\nmodel\t\t: 143\nmodel name\t: Some CPU {}\n"
+    entry += "stepping\t: 8\nflags\t\t: fpu sse2 {}\n\n"
+    (tmp_path / "with").write_text(entry.format(0, "A", "avx2 avx512f") + entry.format(1, "B", ""))
+    (tmp_path / "without").write_text(entry.format(0, "A", "avx2 avx512bw"))
+    assert results_io.processor(tmp_path / "with") == f"Some CPU A (GenuineX/6/143/8), avx512f, {torch_isa}"
+    assert results_io.processor(tmp_path / "without") == f"Some CPU A (GenuineX/6/143/8), no avx512f, {torch_isa}"
+    assert results_io.processor(tmp_path / "absent").endswith(f", avx512f unknown, {torch_isa}")
 
 
 def test_ray_backend_runs_a_suite(tmp_path: Path):
@@ -286,9 +296,9 @@ def test_ray_backend_runs_a_suite(tmp_path: Path):
         assert (record["algo"], record["seed"], record["steps"], record["threads"]) == (job.algo, 1, 400, 1)
         # The commit is the driver's (a cluster's workers have no .git), and the job's claim is given back
         assert record["commit"] == driver_commit and not (folder / run.RUNNING).exists()
-        # What else the numbers depend on: the processor and the libraries, as installed where the job ran
+        # What else the numbers depend on: the processor and the libraries (a local Ray's workers are this machine)
         assert record["processor"] == results_io.processor() and record["packages"] == results_io.packages()
-        assert record["packages"]["torch"] == th.__version__ and set(record["packages"]) == set(results_io.PACKAGES)
+        assert record["packages"]["torch"] == th.__version__
         # MVRL's record says how often it clustered: never by default, every 40 steps with clustering on
         assert record.get("n_clusterings") == {"td3": None, "mvrl": 0, "mvrl_clustering": 10}[job.name or job.algo]
         config = dict(yaml.load((folder / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
@@ -889,3 +899,35 @@ def test_the_state_probe_scores_what_a_linear_map_recovers_and_names_the_removed
     # The previous observation of a step is the observation of the step before (the first step's is its own)
     np.testing.assert_array_equal(first["previous"][1:], first["observation"][:-1])
     assert set(state_probe.probe(data, alpha=1e-3)) == {"features", "observation", "two_observations"}
+
+
+def test_reproduce_compares_every_episode_and_names_the_first_step_that_differs():
+    import reproduce
+
+    timesteps = np.array([200, 400, 600])
+    recorded = {"timesteps": timesteps, "results": np.arange(9.0).reshape(3, 3)}
+    rerun = {"timesteps": timesteps[:2], "results": recorded["results"][:2].copy()}
+    assert reproduce.compare(recorded, rerun)["parts_at"] is None
+    rerun["results"][1, 2] += 1e-9
+    outcome = reproduce.compare(recorded, rerun)
+    assert (outcome["timesteps"], outcome["equal"], outcome["parts_at"]) == ([200, 400], [True, False], 400)
+    assert outcome["recorded"] == [1.0, 4.0] and outcome["rerun"][1] == pytest.approx(4.0, abs=1e-8)
+
+
+def test_reproduce_reruns_a_recorded_run_to_the_bit(tmp_path: Path):
+    import reproduce
+
+    job = next(job for job in run.suite_jobs("smoke") if job.algo == "mvrl" and not job.name)
+    run.write_result(run.run_job(job, tmp_path / "logs"), tmp_path / "results")
+    folder = tmp_path / "results" / job.folder
+    # The rerun is the job itself: same command, same schedule, the suite read back from the folder
+    assert reproduce.recorded_job(folder, job.steps, tmp_path / "results") == job
+    record = reproduce.reproduce(folder, job.steps, results=tmp_path / "results")
+    assert (record["timesteps"], record["equal"], record["parts_at"]) == ([200, 400], [True, True], None)
+    assert record["run"] == str(job.folder) and record["recorded_commit"] == run.commit(run.ROOT)
+    with pytest.raises(ValueError, match="ends before the first evaluation, at 200"):
+        reproduce.recorded_job(folder, 100, tmp_path / "results")
+    evaluations = dict(np.load(folder / "evaluations.npz"))
+    np.savez(folder / "evaluations.npz", **{**evaluations, "timesteps": np.array([200, 300])})
+    with pytest.raises(ValueError, match=r"evaluations at \[200, 300\] are not every 200 steps"):
+        reproduce.recorded_job(folder, 400, tmp_path / "results")
