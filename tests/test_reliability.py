@@ -212,15 +212,25 @@ def test_deterministic_evaluation_during_training_leaves_training_unchanged(algo
     # The RL Zoo evaluates every eval_freq steps: the schedule must not move the parameters a run ends with
     from stable_baselines3.common.callbacks import EvalCallback
 
-    def trained(evaluate: bool) -> dict[str, th.Tensor]:
+    def trained(deterministic: bool | None) -> dict[str, th.Tensor]:
+        """Trained 200 steps, evaluated at 80 and 160 (after updates start, at 50), or never with None."""
         model = algo_class("MlpMultiViewPolicy", "PendulumNoVel-v1", **TINY)
-        env = gym.make("PendulumNoVel-v1")
-        callback = EvalCallback(env, eval_freq=80, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
-        model.learn(200, callback=callback if evaluate else None)
-        # Two evaluations, both after updates started (learning_starts=50)
-        assert len(callback.evaluations_timesteps) == (2 if evaluate else 0)
+        if deterministic is None:
+            model.learn(200)
+        else:
+            env = gym.make("PendulumNoVel-v1")
+            evaluation = EvalCallback(env, eval_freq=80, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
+            evaluation.deterministic = deterministic
+            model.learn(200, callback=evaluation)
+            assert evaluation.evaluations_timesteps == [80, 160]
         return model.policy.state_dict()
 
-    with_evaluation, without = trained(True), trained(False)
-    assert with_evaluation.keys() == without.keys()
+    initial = algo_class("MlpMultiViewPolicy", "PendulumNoVel-v1", **TINY).policy.state_dict()
+    with_evaluation, without = trained(True), trained(None)
+    assert with_evaluation.keys() == without.keys() == initial.keys()
     assert all(th.equal(with_evaluation[name], without[name]) for name in without)
+    assert not all(th.equal(initial[name], without[name]) for name in without), "training did not move the parameters"
+    if algo_class is MVSAC:
+        # The control: sampled actions draw from the generator that training shares, and so do change it
+        sampled = trained(False)
+        assert not all(th.equal(sampled[name], without[name]) for name in without)
