@@ -14,15 +14,25 @@ def machine() -> str:
     return f"{platform.machine()} {platform.processor() or platform.platform()}"
 
 
+def cpuinfo(path: str | Path = "/proc/cpuinfo") -> dict[str, str]:
+    """
+    :param path: the file that describes the processors (Linux's)
+    :return: the first processor's fields (every core of one machine has the same); empty where it cannot be read
+    """
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError:
+        return {}
+    fields: dict[str, str] = {}
+    for line in lines:
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
 def machine_details() -> str:
     """The machine in full, for a page that quotes timings: platform, processor model and number of CPUs."""
-    processor = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            names = [line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")]
-        processor = names[0] if names else processor
-    except OSError:
-        pass
+    processor = cpuinfo().get("model name") or platform.processor()
     return f"{platform.platform()}, {processor or 'unknown processor'}, nproc={os.cpu_count()}"
 
 
@@ -31,27 +41,21 @@ def machine_details() -> str:
 PACKAGES = ("torch", "stable_baselines3", "rl_zoo3", "gymnasium", "mujoco", "numpy")
 
 
-def processor(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+def processor(path: str | Path = "/proc/cpuinfo") -> str:
     """
     The processor as far as float results go: its model name, vendor, family, model and stepping, whether it has
     AVX-512, and the instruction set that torch dispatches its CPU kernels to.
 
-    :param cpuinfo: the file that describes the processors (Linux's); where it cannot be read, only what
-        ``platform`` and torch say
+    :param path: the file that describes the processors (Linux's, see :func:`cpuinfo`); where it cannot be read,
+        only what ``platform`` and torch say
     :return: e.g. ``AMD EPYC (AuthenticAMD/26/2/1), avx512f, torch AVX512``
     """
     import torch as th
 
     capability = f"torch {th.backends.cpu.get_cpu_capability()}"
-    try:
-        lines = Path(cpuinfo).read_text().splitlines()
-    except OSError:
+    fields = cpuinfo(path)
+    if not fields:
         return f"{platform.processor() or 'unknown'}, avx512f unknown, {capability}"
-    fields: dict[str, str] = {}
-    for line in lines:
-        key, _, value = line.partition(":")
-        # The first processor's entry: every core of one machine has the same
-        fields.setdefault(key.strip(), value.strip())
     identity = "/".join(fields.get(key, "?") for key in ("vendor_id", "cpu family", "model", "stepping"))
     avx512 = "avx512f" if "avx512f" in fields.get("flags", "").split() else "no avx512f"
     return f"{fields.get('model name', 'unknown')} ({identity}), {avx512}, {capability}"
