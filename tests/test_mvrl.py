@@ -14,7 +14,7 @@ from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import Logger
-from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL, MultiViewReplayBuffer
@@ -99,6 +99,54 @@ def test_plain_load_warns_and_loads_without_env_when_the_id_cannot_be_made(tmp_p
     # It still acts as the saved model does
     obs = np.zeros((1, 3), dtype=np.float32)
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_plain_load_seeds_and_resets_the_recreated_env(tmp_path):
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=3, **SMALL)
+    first = model.get_env().reset()
+    model.learn(60)
+    model.save(tmp_path / "model")
+    # As SB3 seeds an env passed to load: the recreated env starts where the model's own env started
+    np.testing.assert_array_equal(MVRL.load(tmp_path / "model").get_env().reset(), first)
+    # The saved last observation is another env's: this one is reset before training on, whatever force_reset says
+    loaded = MVRL.load(tmp_path / "model", force_reset=False)
+    assert loaded._last_obs is None
+    loaded.learn(40, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 100
+
+
+def test_plain_load_warns_and_loads_without_env_when_the_id_now_makes_other_spaces(tmp_path):
+    gym.register("PendulumChanged-v1", entry_point="gymnasium.envs.classic_control:PendulumEnv", max_episode_steps=200)
+    try:
+        model = MVRL("MlpMultiViewPolicy", "PendulumChanged-v1", **SMALL)
+        model.save(tmp_path / "model")
+        del gym.registry["PendulumChanged-v1"]
+        gym.register(
+            "PendulumChanged-v1",
+            entry_point="gymnasium.envs.classic_control:Continuous_MountainCarEnv",
+            max_episode_steps=200,
+        )
+        with pytest.warns(UserWarning, match=r"'PendulumChanged-v1', which cannot be made here \(ValueError: Observation"):
+            loaded = MVRL.load(tmp_path / "model")
+    finally:
+        del gym.registry["PendulumChanged-v1"]
+    assert loaded.get_env() is None
+    obs = np.zeros((1, 3), dtype=np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_load_with_policy_kwargs_in_custom_objects_keeps_the_history_length(tmp_path):
+    # SB3 users replace kwargs that cannot be unpickled with custom_objects; theirs hold no history_length
+    MVRL("MlpMultiViewPolicy", "Pendulum-v1", history_length=4, **SMALL).save(tmp_path / "model")
+    loaded = MVRL.load(tmp_path / "model", custom_objects={"policy_kwargs": SMALL["policy_kwargs"]})
+    assert loaded.history_length == loaded.policy.history_length == loaded.replay_buffer.history_length == 4
+    assert loaded.policy.initial_state(1).observations.shape == (1, 4, 3)
+
+
+def test_predict_refuses_the_gymnasium_reset_pair():
+    model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", **SMALL)
+    with pytest.raises(ValueError, match=r"tuple \(observation, info\).*Pass the observation alone"):
+        model.predict(gym.make("Pendulum-v1").reset(seed=0))
 
 
 def test_predict_state_is_the_history_window():
@@ -358,6 +406,27 @@ def test_load_applies_the_exploration_noise(tmp_path):
     MVRL("MlpMultiViewPolicy", "Pendulum-v1", action_noise=noise, **SMALL).save(tmp_path / "given")
     np.testing.assert_allclose(MVRL.load(tmp_path / "given", exploration_noise=0.3).action_noise._sigma, [0.7])
     np.testing.assert_allclose(MVRL.load(tmp_path / "default", action_noise=noise).action_noise._sigma, [0.7])
+    # custom_objects as the keyword: a noise replaces the saved one, None means the default
+    given = MVRL.load(tmp_path / "default", custom_objects={"action_noise": noise}, exploration_noise=0.3)
+    np.testing.assert_allclose(given.action_noise._sigma, [0.7])
+    np.testing.assert_allclose(MVRL.load(tmp_path / "given", custom_objects={"action_noise": None}).action_noise._sigma, [0.1])
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_a_noise_assigned_after_construction_is_saved_as_it_is(tmp_path, n_envs):
+    model = MVRL("MlpMultiViewPolicy", make_vec_env("Pendulum-v1", n_envs=n_envs), **SMALL)
+    model.learn(60)  # with two envs, learn() wraps the default noise in a VectorizedActionNoise: still the default
+    model.save(tmp_path / "default")
+    np.testing.assert_allclose(MVRL.load(tmp_path / "default", exploration_noise=0.3).action_noise._sigma, [0.3])
+    # As in TD3: what the user assigned comes back, and the default is not rebuilt over it
+    model.action_noise = None
+    model.save(tmp_path / "none")
+    assert MVRL.load(tmp_path / "none").action_noise is None
+    model.action_noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), 0.4 * np.ones(1))
+    model.save(tmp_path / "ou")
+    loaded = MVRL.load(tmp_path / "ou")
+    assert isinstance(loaded.action_noise, OrnsteinUhlenbeckActionNoise)
+    np.testing.assert_allclose(loaded.action_noise._sigma, [0.4])
 
 
 def filled_model(env, **kwargs) -> MVRL:

@@ -288,11 +288,29 @@ def test_bad_sac_inputs_raise_at_construction(kwargs, match):
         ({"policy_kwargs": {"history_length": 3}}, "set it once"),
         ({"policy_kwargs": {"views": ("past",)}}, "views must be distinct names"),
         ({"history_learning_rate": 0.0}, "history_learning_rate must be positive"),
+        # Sizes that would pass a comparison and fail later, inside numpy or torch, or build zero-width layers
+        ({"history_length": 2.5}, "history_length must be at least 1 \\(an int\\), got 2.5"),
+        ({"history_length": True}, "history_length must be at least 1 \\(an int\\), got True"),
+        ({"policy_kwargs": {"present_dim": 0}}, "present_dim must be at least 1"),
+        ({"policy_kwargs": {"future_dim": 0}}, "future_dim must be at least 1"),
+        ({"policy_kwargs": {"history_hidden_size": 8.0}}, "history_hidden_size must be at least 1"),
+        ({"policy_kwargs": {"net_arch": {"pi": [8]}}}, "a dict with the keys 'pi' \\(actor\\)"),
+        ({"policy_kwargs": {"net_arch": (8, 8)}}, "e.g. net_arch=\\[256, 256\\]"),
+        ({"policy_kwargs": {"net_arch": {"pi": [8], "qf": 8}}}, "net_arch's 'qf' must be a list"),
+        ({"policy_kwargs": {"net_arch": [64, 0]}}, "each width in net_arch's 'pi' must be at least 1"),
     ],
 )
 def test_bad_shared_inputs_raise_at_construction(algo, kwargs, match):
     with pytest.raises(ValueError, match=match):
         tiny(algo, **kwargs)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_options_after_learning_rate_are_keyword_only(algo):
+    # TD3's and SAC's order (buffer_size, learning_starts) would otherwise fill history_learning_rate and buffer_size
+    with pytest.raises(TypeError, match="positional argument"):
+        algo("MlpMultiViewPolicy", "Pendulum-v1", 1e-3, 100_000, 100)
+    assert algo("MlpMultiViewPolicy", "Pendulum-v1", 1e-3, **TINY).learning_rate == 1e-3
 
 
 VIEW_SETS = [VIEWS, VIEWS[:2], ("history", "future"), ("present", "future"), ("history",), ("present",)]

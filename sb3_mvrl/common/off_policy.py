@@ -11,7 +11,6 @@ import warnings
 from abc import abstractmethod
 from typing import Any, TypeVar
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import maybe_make_env
@@ -259,9 +258,10 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._check_params()
         check_spaces(self.observation_space, self.action_space)
         # Equal at construction; load(path, history_length=k) would otherwise build the saved policy and buffer while
-        # the model says k
+        # the model says k. Kwargs without it (load(custom_objects={"policy_kwargs": ...}), as SB3 users do with kwargs
+        # that cannot be unpickled) get the model's, not the policy's and the buffer's own default
         for kwargs_name in ("policy_kwargs", "replay_buffer_kwargs"):
-            saved = getattr(self, kwargs_name).get("history_length", self.history_length)
+            saved = getattr(self, kwargs_name).setdefault("history_length", self.history_length)
             if saved != self.history_length:
                 raise ValueError(
                     f"history_length={self.history_length} differs from the {kwargs_name}['history_length']={saved} "
@@ -785,16 +785,21 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         elif model.env_id is not None:
             env_id = model.env_id
             try:
-                new_env = maybe_make_env(env_id, model.verbose)
-            except (gym.error.Error, ImportError) as error:
+                new_env = model._wrap_env(maybe_make_env(env_id, model.verbose), model.verbose)
+                # Seeded and reset as SB3 seeds and resets an env passed to load: the saved last observation is
+                # another env's, so force_reset=False cannot apply to this one
+                if model.seed is not None:
+                    new_env.seed(model.seed)
+                model.set_env(new_env, force_reset=True)
+            except Exception as error:
                 # As SB3 does without a saved env: the model still predicts, and learn() asks for an env
                 warnings.warn(
-                    f"The model was created from env id {env_id!r}, which cannot be made here ({error}): it is loaded "
-                    f"without an env. Pass env=... to {cls.__name__}.load to train it or to call get_env().",
+                    f"The model was created from env id {env_id!r}, which cannot be made here "
+                    f"({type(error).__name__}: {error}): it is loaded without an env. Pass env=... to "
+                    f"{cls.__name__}.load to train it or to call get_env().",
                     stacklevel=2,
                 )
             else:
-                model.set_env(new_env, force_reset=force_reset)
                 model.env_id = env_id
         return model
 

@@ -17,7 +17,7 @@ from stable_baselines3.common.utils import get_device
 from torch import nn
 
 from sb3_mvrl.common import defaults
-from sb3_mvrl.common.checks import check_history_length, check_use_sde
+from sb3_mvrl.common.checks import check_history_length, check_net_arch, check_use_sde
 from sb3_mvrl.common.deprecation import warn_deprecated_options
 from sb3_mvrl.common.history import (
     HistoryState,
@@ -199,10 +199,7 @@ class MultiViewBasePolicy(BasePolicy):
         )
         if net_arch is None:
             options["net_arch"] = net_arch = [256, 256]
-        if isinstance(net_arch, list):
-            actor_arch, critic_arch = net_arch, net_arch
-        else:
-            actor_arch, critic_arch = net_arch["pi"], net_arch["qf"]
+        actor_arch, critic_arch = check_net_arch(net_arch)
         options["views"] = tuple(views)
         obs_dim = int(np.prod(observation_space.shape))
         # One instance for every encoder and target: they all read the window through the same statistics. Its options
@@ -510,6 +507,13 @@ class MultiViewBasePolicy(BasePolicy):
         :return: the actions and the windows that end at this step
         """
         self.set_training_mode(False)
+        # SB3's check, which this override would otherwise skip: the (obs, info) pair of a Gymnasium env's reset()
+        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
+            raise ValueError(
+                "predict() got a tuple (observation, info) instead of an observation: a Gymnasium env's reset() returns "
+                "both (obs, info = env.reset()), a VecEnv's returns the observation only (obs = vec_env.reset()). "
+                "Pass the observation alone."
+            )
         obs_tensor, vectorized_env = self.obs_to_tensor(observation)
         assert isinstance(obs_tensor, th.Tensor)
         n_envs = obs_tensor.shape[0]

@@ -11,7 +11,7 @@ from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_mvrl.common.checks import UnsupportedSpaceError
+from sb3_mvrl.common.checks import UnsupportedSpaceError, check_positive_int
 
 VIEWS = ("history", "present", "future")
 
@@ -299,8 +299,12 @@ class MultiViewExtractor(nn.Module):
             raise ValueError(f"views must be distinct names among {VIEWS}, got {views}.")
         if history_grad_steps is not None and history_grad_steps < 1:
             raise ValueError(f"history_grad_steps must be None (all steps) or at least 1, got {history_grad_steps}.")
-        if history_chunk_size < 1:
-            raise ValueError(f"history_chunk_size must be at least 1, got {history_chunk_size}.")
+        check_positive_int(
+            history_hidden_size=history_hidden_size,
+            history_chunk_size=history_chunk_size,
+            present_dim=present_dim,
+            future_dim=future_dim,
+        )
         if history_gain < 0:
             raise ValueError(f"history_gain must be non-negative (0 starts the history view closed), got {history_gain}.")
         if not {"history", "present"} & set(self.views):

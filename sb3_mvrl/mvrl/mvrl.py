@@ -2,12 +2,13 @@
 
 import io
 import pathlib
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, VectorizedActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
@@ -121,6 +122,8 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         policy: str | type[MultiViewPolicy],
         env: GymEnv | str,
         learning_rate: float | Schedule = 3e-4,
+        # Keyword-only from here: TD3's and SAC's positional order (buffer_size next) would otherwise fill other options
+        *,
         history_learning_rate: float | Schedule | None = None,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
@@ -222,6 +225,36 @@ class MVRL(MultiViewOffPolicyAlgorithm):
             shape = self.action_space.shape
             sigma = self.exploration_noise * np.ones(shape)
             self.action_noise = NormalActionNoise(np.zeros(shape), sigma) if self.exploration_noise > 0 else None
+            self._built_action_noise = self.action_noise
+
+    def _uses_default_action_noise(self) -> bool:
+        """
+        :return: whether the model still explores with the noise that ``_setup_model`` built for
+            ``action_noise=None``, itself or as ``learn()`` wraps it for several envs, and not one assigned since
+        """
+        if not self._default_action_noise:
+            return False
+        noise = self.action_noise
+        if isinstance(noise, VectorizedActionNoise):
+            noise = noise.base_noise
+        return noise is self._built_action_noise
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        Save the model as SB3 does. A noise assigned after construction (``model.action_noise = ...``) is saved and
+        loaded as it is, as in TD3; only the default one is rebuilt on load, from ``exploration_noise``.
+
+        :param path: path to the file where the agent should be saved
+        :param exclude: names of parameters that should be excluded in addition to the default ones
+        :param include: names of parameters that might be excluded but should be included anyway
+        """
+        self._default_action_noise = self._uses_default_action_noise()
+        super().save(path, exclude=exclude, include=include)
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
@@ -331,9 +364,10 @@ class MVRL(MultiViewOffPolicyAlgorithm):
             the saved networks are built for, raises a ``ValueError`` if it differs from the saved one
         :return: the new model
         """
-        if "action_noise" in kwargs:
-            # A noise passed here replaces the saved one; None means the default, as in the constructor
-            kwargs["_default_action_noise"] = kwargs["action_noise"] is None
+        # A noise passed here, or in custom_objects, replaces the saved one; None means the default, as in the constructor
+        for given in (custom_objects or {}, kwargs):
+            if "action_noise" in given:
+                kwargs["_default_action_noise"] = given["action_noise"] is None
         return super().load(
             path,
             env=env,
@@ -345,4 +379,4 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "actor_target"]
+        return [*super()._excluded_save_params(), "actor_target", "_built_action_noise"]

@@ -137,6 +137,8 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         policy: str | type[MultiViewSACPolicy],
         env: GymEnv | str,
         learning_rate: float | Schedule = 3e-4,
+        # Keyword-only from here: TD3's and SAC's positional order (buffer_size next) would otherwise fill other options
+        *,
         history_learning_rate: float | Schedule | None = None,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
