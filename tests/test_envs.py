@@ -29,7 +29,7 @@ from sb3_mvrl.envs import (
     observation_layout,
     register_pomdp_envs,
 )
-from sb3_mvrl.envs.registration import ENTRY_POINT, MASK_VELOCITY_ENTRY_POINT
+from sb3_mvrl.envs.registration import ENTRY_POINT, MASK_VELOCITY_ENTRY_POINT, mask_velocity_entry_point
 
 # Written out independently of the package's table: (observation size, positions, velocities)
 LAYOUTS: dict[str, tuple[int, list[int], list[int]]] = {
@@ -306,6 +306,55 @@ def test_repr_says_what_is_done() -> None:
     assert repr(make_pomdp("Pendulum-v1", "missing", p=0.25)).startswith("<SensorMissing(p=0.25)<TimeLimit<")
     assert repr(make_pomdp("Pendulum-v1", "novel")).startswith("<RemoveVelocity(indices=(2,))<TimeLimit<")
     assert "<RemovePosition(indices=(0, 1, 2, 3, 4))<HopperEnv" in repr(gym.make("HopperNoPos-v5"))
+
+
+class FrameEnv(gym.Env):
+    """Renders its step count, so that a list of frames shows which steps it holds."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    observation_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+    def __init__(self, render_mode: str | None = None) -> None:
+        self.render_mode = render_mode
+        self.t = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.t += 1
+        return np.full(2, 0.5, dtype=np.float32), 0.0, False, False, {}
+
+    def render(self) -> np.ndarray:
+        return np.full((2, 2, 3), self.t, dtype=np.uint8)
+
+
+def test_list_render_modes_collect_frames_as_for_the_base_id() -> None:
+    gym.register("FrameBase-v0", entry_point=FrameEnv, max_episode_steps=10)
+    gym.register("FrameFlicker-v0", entry_point=ENTRY_POINT, kwargs={"env_id": "FrameBase-v0", "kind": "flicker", "p": 0.5})
+    try:
+        for env_id in ("FrameBase-v0", "FrameFlicker-v0"):
+            env = gym.make(env_id, render_mode="rgb_array_list")
+            env.reset(seed=0)
+            env.step(env.action_space.sample())
+            env.step(env.action_space.sample())
+            frames = env.render()
+            assert env.render_mode == "rgb_array_list", env_id
+            assert [int(frame[0, 0, 0]) for frame in frames] == [0, 1, 2], env_id
+            assert gym.make(env.spec).render_mode == "rgb_array_list"
+            # The single-frame mode stays as it was
+            env = gym.make(env_id, render_mode="rgb_array")
+            env.reset(seed=0)
+            assert env.render_mode == "rgb_array" and env.render().shape == (2, 2, 3)
+    finally:
+        del gym.registry["FrameBase-v0"], gym.registry["FrameFlicker-v0"]
+    # The RL Zoo's NoVel ids, where rl_zoo3 has not registered them, take the same path
+    env = mask_velocity_entry_point("Pendulum-v1", render_mode="rgb_array_list")
+    assert isinstance(env, gym.wrappers.RenderCollection) and env.render_mode == "rgb_array_list"
+    assert env.unwrapped.render_mode == "rgb_array"
 
 
 def test_options_are_forwarded() -> None:

@@ -6,6 +6,7 @@ import inspect
 import os
 import subprocess
 import sys
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL
 from sb3_mvrl.envs import BASE_ENV_IDS, POMDP_ENV_IDS
+from sb3_mvrl.mvrl.policies import VIEWS
 
 ROOT = Path(__file__).resolve().parents[1]
 HYPERPARAMS = ROOT / "hyperparams"
@@ -221,54 +223,35 @@ def test_optimize_workers_share_journal_study(tmp_path: Path):
 def test_sampler_builds_mvrl():
     from rl_zoo3 import hyperparams_opt
 
+    from sb3_mvrl.common.deprecation import DEPRECATED_OPTIONS
     from sb3_mvrl.zoo import convert_mvrl_params, sample_mvrl_params
 
     assert hyperparams_opt.HYPERPARAMS_SAMPLER["mvrl"] is sample_mvrl_params
     assert hyperparams_opt.HYPERPARAMS_CONVERTER["mvrl"] is convert_mvrl_params
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    future_heads, clustering, history_inputs, targets = [], [], [], []
+    future_heads, clustering, unit_scales = [], [], []
     for _ in range(20):
         trial = study.ask()
         params = sample_mvrl_params(trial, 1, 1, {})
         # --trial-id converts the stored params back into the same keyword arguments
         assert convert_mvrl_params(trial.params) == params
-        if trial.params.get("future_targets") in ("raw", "standardised"):
-            # So does a trial stored before the targets became one categorical
-            old = {k: v for k, v in trial.params.items() if k != "future_targets"}
-            old["normalize_future"] = trial.params["future_targets"] == "standardised"
-            assert convert_mvrl_params(old) == params
-        if trial.params["history_input"] in ("raw", "symlog"):
-            # And one stored before the GRU's input became one categorical
-            old = {k: v for k, v in trial.params.items() if k != "history_input"}
-            old["history_symlog"] = trial.params["history_input"] == "symlog"
-            assert convert_mvrl_params(old) == params
-            if trial.params["history_input"] == "raw":
-                # And one stored before the GRU's input was sampled at all: it ran raw, whatever the default is now
-                del old["history_symlog"]
-                assert convert_mvrl_params(old) == params
-        model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
+        # Only supported options are searched: a deprecated one would warn here
+        assert not set(DEPRECATED_OPTIONS) & {*params, *params["policy_kwargs"]}
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", DeprecationWarning)
+            model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **params)
         assert model.history_length == params["history_length"] and model.gamma == pytest.approx(trial.user_attrs["gamma"])
         assert model.history_learning_rate == params["history_learning_rate"] == trial.params["history_learning_rate"]
-        assert model.policy.history_symlog == (trial.params["history_input"] == "symlog")
-        assert model.policy.history_unit_scale == (trial.params["history_input"] == "unit_scale")
+        assert model.policy.history_unit_scale == trial.params["history_unit_scale"] and not model.policy.history_symlog
         assert (model.policy.history_scale is not None) == model.policy.history_unit_scale
-        history_inputs.append(trial.params["history_input"])
+        unit_scales.append(trial.params["history_unit_scale"])
         future_heads.append(trial.params["future_head"])
         if trial.params["future_head"]:
             assert model.policy.views == ("history", "present", "future")
             assert model.future_coef == trial.params["future_coef"]
-            assert model.policy.future_action == trial.params["future_action"]
-            assert model.policy.future_features == trial.params["future_features"]
-            assert model.policy.future_trains_present == trial.params["future_trains_present"]
-            targets.append(trial.params["future_targets"])
-            assert model.policy.normalize_future == (trial.params["future_targets"] == "standardised")
-            assert (model.policy.future_norm is not None) == model.policy.normalize_future
-            assert model.policy.future_symlog == (trial.params["future_targets"] == "symlog")
         else:
-            # The head's settings are not sampled for a policy without it
-            assert model.policy.views == ("history", "present")
-            head_settings = {"future_coef", "future_action", "future_features", "future_trains_present", "future_targets"}
-            assert not head_settings & set(trial.params)
+            # The head's weight is not sampled for a policy without it
+            assert model.policy.views == ("history", "present") and "future_coef" not in trial.params
         clustering.append(trial.params["clustering"])
         if trial.params["clustering"]:
             assert model.cluster_sample_ratio == trial.params["cluster_sample_ratio"]
@@ -276,8 +259,51 @@ def test_sampler_builds_mvrl():
         else:
             # Off, as by default: no ratio sampled
             assert model.cluster_sample_ratio == 0.0 and "cluster_sample_ratio" not in trial.params
-    assert set(future_heads) == set(clustering) == {False, True}
-    assert set(targets) == {"raw", "standardised", "symlog"} and set(history_inputs) == {"raw", "symlog", "unit_scale"}
+    assert set(future_heads) == set(clustering) == set(unit_scales) == {False, True}
+
+
+SHARED = {"history_length": 5, "learning_rate": 1e-3, "batch_size_pow": 6, "tau": 0.02, "one_minus_gamma": 0.01}
+SHARED.update(net_arch="small", history_hidden_size=32, history_chunk_size=5, clustering=False)
+
+
+@pytest.mark.parametrize(
+    "stored, policy_kwargs",
+    [
+        # The categoricals of trials stored before the deprecated choices left the search space
+        (
+            {"history_input": "symlog", "future_head": True, "future_coef": 0.5, "future_action": True}
+            | {"future_features": False, "future_trains_present": False, "future_targets": "standardised"},
+            {"history_symlog": True, "history_unit_scale": False, "future_action": True, "future_features": False}
+            | {"future_trains_present": False, "normalize_future": True, "future_symlog": False, "views": VIEWS},
+        ),
+        (
+            {"history_input": "unit_scale", "future_head": True, "future_coef": 0.5, "future_targets": "symlog"},
+            {"history_symlog": False, "history_unit_scale": True, "normalize_future": False, "future_symlog": True}
+            | {"views": VIEWS},
+        ),
+        # The bools stored before those categoricals
+        (
+            {"history_symlog": True, "future_head": True, "future_coef": 0.5, "normalize_future": True},
+            {"history_symlog": True, "history_unit_scale": False, "normalize_future": True, "future_symlog": False}
+            | {"views": VIEWS},
+        ),
+        # Stored before the GRU's input was sampled at all: it ran raw, whatever the default is now
+        ({"future_head": False}, {"history_symlog": False, "history_unit_scale": False, "views": VIEWS[:2]}),
+    ],
+)
+def test_stored_trials_of_earlier_search_spaces_still_convert(stored, policy_kwargs):
+    from sb3_mvrl.zoo import convert_mvrl_params
+
+    hyperparams = convert_mvrl_params({**SHARED, **stored})
+    expected = {"net_arch": [64, 64], "history_hidden_size": 32, "history_chunk_size": 5, **policy_kwargs}
+    assert hyperparams["policy_kwargs"] == expected
+    # A deprecated option still builds the model it did, with its warning
+    deprecated = any(hyperparams["policy_kwargs"].get(name) for name in ("history_symlog", "future_action", "future_symlog"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", buffer_size=10, **hyperparams)
+    assert any(issubclass(w.category, DeprecationWarning) for w in caught) == deprecated
+    assert model.policy.history_unit_scale == policy_kwargs["history_unit_scale"]
 
 
 def test_register_is_idempotent():

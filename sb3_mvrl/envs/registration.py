@@ -128,6 +128,24 @@ def make_pomdp(env_id: str | gym.Env, kind: str, *, render_mode: str | None = No
     return KINDS[kind](env, **wrapper_kwargs)
 
 
+def _raw_base_env(env_id: str, render_mode: str | None, **env_kwargs: Any) -> tuple[gym.Env, bool]:
+    """
+    The raw base env of a registered id: the outer ``gym.make`` adds TimeLimit, OrderEnforcing and the env checker
+    around the wrapper, so the base's own copies are dropped rather than stacked.
+
+    :param env_id: Base gymnasium id
+    :param render_mode: Render mode asked of the registered id
+    :param env_kwargs: Options for the base env
+    :return: the raw base env, and whether the frames are to be collected: for a ``*_list`` mode the base renders
+        in its single-frame mode and the caller wraps ``RenderCollection`` outside the wrapper, as ``gym.make`` does
+        for the base id (its own ``RenderCollection`` would be dropped with the other wrappers)
+    """
+    collect = render_mode is not None and render_mode.endswith("_list")
+    if collect:
+        render_mode = render_mode.removesuffix("_list")
+    return gym.make(env_id, render_mode=render_mode, **env_kwargs).unwrapped, collect
+
+
 def pomdp_entry_point(env_id: str, kind: str, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
     """
     Entry point of the registered ids: ``gym.make`` passes the registered kwargs here.
@@ -140,9 +158,7 @@ def pomdp_entry_point(env_id: str, kind: str, render_mode: str | None = None, **
     """
     kind = _check_kind(kind)
     wrapper_kwargs, env_kwargs = _split_kwargs(kind, kwargs)
-    # The outer gym.make adds TimeLimit, OrderEnforcing and the env checker around the wrapper, so the base's own
-    # copies are dropped rather than stacked
-    env = gym.make(env_id, render_mode=render_mode, **env_kwargs).unwrapped
+    env, collect = _raw_base_env(env_id, render_mode, **env_kwargs)
     layout = OBSERVATION_LAYOUTS.get(env_id)
     if (
         layout is not None
@@ -155,7 +171,8 @@ def pomdp_entry_point(env_id: str, kind: str, render_mode: str | None = None, **
             f"instead of ({layout.size},)), so the registered indices do not apply: pass indices=... or use "
             f"sb3_mvrl.envs.make_pomdp({env_id!r}, {kind!r}, ...), which reads the layout from the env"
         )
-    return KINDS[kind](env, **wrapper_kwargs)
+    wrapped = KINDS[kind](env, **wrapper_kwargs)
+    return gym.wrappers.RenderCollection(wrapped) if collect else wrapped
 
 
 def mask_velocity_entry_point(env_id: str, render_mode: str | None = None) -> gym.Env:
@@ -170,8 +187,9 @@ def mask_velocity_entry_point(env_id: str, render_mode: str | None = None) -> gy
     :param render_mode: Render mode of the base env
     :return: The wrapper around the raw base env (the outer ``gym.make`` adds the TimeLimit)
     """
-    env = gym.make(env_id, render_mode=render_mode).unwrapped
-    return ZeroDimensions(env, OBSERVATION_LAYOUTS[env_id].velocity)
+    env, collect = _raw_base_env(env_id, render_mode)
+    wrapped = ZeroDimensions(env, OBSERVATION_LAYOUTS[env_id].velocity)
+    return gym.wrappers.RenderCollection(wrapped) if collect else wrapped
 
 
 def unregister_zoo_envs() -> None:

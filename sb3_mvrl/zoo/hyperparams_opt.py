@@ -11,14 +11,14 @@ from sb3_mvrl.mvrl.policies import VIEWS
 
 # Names of the RL Zoo's off-policy net sizes (small [64, 64], medium [256, 256], big [400, 300])
 NET_ARCH_NAMES = ["small", "medium", "big"]
-# The future head's targets: as they are, standardised per dimension (normalize_future), symlog of the next
-# observation (future_symlog)
-FUTURE_TARGETS = ("raw", "standardised", "symlog")
-# What the history GRU reads: the observations as they are, through symlog (history_symlog), or each dimension
-# divided by max(1, RMS / 2), fitted after exploration (history_unit_scale at its defaults, the class default). A
-# trial stored before the policy defaults' version 1 (docs/changelog.md) ran "unit_scale" with the running RMS
-# and a bound of 1; the choices stay as they were, so that a shared study goes on
-HISTORY_INPUTS = ("raw", "symlog", "unit_scale")
+# Two categoricals that trials stored before their deprecated choices left the search space hold:
+# - "history_input", what the history GRU read: the observations as they are, through symlog (history_symlog), or
+#   each dimension divided by max(1, RMS / 2), fitted after exploration (history_unit_scale at its defaults; a trial
+#   stored before the policy defaults' version 1, docs/changelog.md, ran it with the running RMS and a bound of 1).
+#   Trials sampled since hold the bool "history_unit_scale": a categorical's choices cannot change within a study,
+#   so a shared one goes on under a new name;
+# - "future_targets", the future head's targets: as they are, standardised per dimension (normalize_future), symlog
+#   of the next observation (future_symlog).
 # Each categorical: the bool param that trials stored before it held, the choice that bool meant, and the policy
 # kwarg that each choice other than "raw" turns on
 CHOICES: dict[str, tuple[str, str, dict[str, str]]] = {
@@ -53,7 +53,10 @@ def convert_mvrl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         "future_trains_present",
     )
     history_kwargs = {name: hyperparams.pop(name) for name in names if name in hyperparams}
-    if "history_input" not in hyperparams and "history_symlog" not in hyperparams:
+    if "history_unit_scale" in hyperparams:
+        # Sampled as it is now: the raw observations or the unit scale
+        history_kwargs["history_unit_scale"] = hyperparams.pop("history_unit_scale")
+    elif "history_input" not in hyperparams and "history_symlog" not in hyperparams:
         # A trial stored before the GRU's input was sampled at all ran on the raw observations, the default of then
         hyperparams["history_input"] = "raw"
     for name, (stored_before, stored_true, flags) in CHOICES.items():
@@ -80,8 +83,9 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     and the ones that both algorithms share (neither samples anything of its own update).
 
     The sampled ``policy_kwargs`` replace those of the hyperparameter file, as for the RL Zoo's own algorithms.
-    Clustering is off in about half of the trials, as by default; ``cluster_freq`` is the file's, which is a
-    tenth of the file's ``n_timesteps``.
+    Deprecated options (docs/guide.md) are not searched; ``convert_mvrl_params`` still reads the trials of a study
+    that sampled them. Clustering is off in about half of the trials, as by default; ``cluster_freq`` is the file's
+    (a tenth of the file's ``n_timesteps``), not a share of the run's ``-n``.
 
     :param trial: the Optuna trial
     :param n_actions: size of the action space (unused: MVRL builds its own exploration noise)
@@ -102,20 +106,14 @@ def sample_mvrl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "history_hidden_size": trial.suggest_categorical("history_hidden_size", [32, 64, 128, 256]),
         # Window steps per GRU step; every sampled history_length is at least 5
         "history_chunk_size": trial.suggest_categorical("history_chunk_size", [1, 3, 5]),
-        # How the GRU reads the observations (large ones saturate its gates when read as they are)
-        "history_input": trial.suggest_categorical("history_input", list(HISTORY_INPUTS)),
+        # How the GRU reads the observations: as they are, or through the unit scale (large ones saturate its gates)
+        "history_unit_scale": trial.suggest_categorical("history_unit_scale", [False, True]),
         # Whether the policy has the future head at all
         "future_head": trial.suggest_categorical("future_head", [False, True]),
     }
     if sampled["future_head"]:
-        # Weight of its auxiliary loss, whether it sits in the critic and sees the action, whether its
-        # prediction is an input of the heads or an auxiliary loss only, whether its loss trains the present MLP,
-        # and its targets
+        # The weight of its auxiliary loss (its other options are deprecated)
         sampled["future_coef"] = trial.suggest_float("future_coef", 0.01, 10.0, log=True)
-        sampled["future_action"] = trial.suggest_categorical("future_action", [False, True])
-        sampled["future_features"] = trial.suggest_categorical("future_features", [False, True])
-        sampled["future_trains_present"] = trial.suggest_categorical("future_trains_present", [False, True])
-        sampled["future_targets"] = trial.suggest_categorical("future_targets", list(FUTURE_TARGETS))
     # Clustering off (the default) or on, with the share of cluster-balanced samples around the paper's 0.15
     if trial.suggest_categorical("clustering", [False, True]):
         sampled["cluster_sample_ratio"] = trial.suggest_float("cluster_sample_ratio", 0.05, 0.5, log=True)
