@@ -18,12 +18,18 @@ import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import load_results
 from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL
 from sb3_mvrl.common import checkpoints
-from sb3_mvrl.common.checkpoints import CheckpointMismatchError, ResumableCheckpointCallback, latest_checkpoint
+from sb3_mvrl.common.checkpoints import (
+    CheckpointMismatchError,
+    ResumableCheckpointCallback,
+    latest_checkpoint,
+    set_aside_monitor_files,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = ROOT / "benchmarks"
@@ -314,6 +320,54 @@ def test_train_py_resumes_with_vec_normalize(tmp_path: Path):
     with pytest.raises(subprocess.CalledProcessError) as error:
         _train(tmp_path, "third", "--checkpoint-freq", "300")
     assert b"--checkpoint-dir" in error.value.stderr
+
+
+def test_train_py_resumes_in_its_own_run_folder_and_keeps_the_earlier_episodes(tmp_path: Path):
+    folder, logs = tmp_path / "checkpoint", tmp_path / "logs"
+    command = [sys.executable, str(ROOT / "train.py"), *TRAIN, "-f", str(logs), "--checkpoint-freq", "300"]
+    command += ["--checkpoint-dir", str(folder)]
+    subprocess.run(command, check=True, capture_output=True, cwd=tmp_path)
+    run_folder = logs / "mvrl" / "Pendulum-v1_1"
+    assert latest_checkpoint(folder).run_folder() == run_folder.resolve()
+    # Pendulum's episodes are 200 steps: three ended, at 200, 400 and 600. As if the run had stopped after the
+    # checkpoint at 300: the resume redoes the steps after it, so the episodes that ended at 400 and 600 go
+    shutil.rmtree(folder / "step_600")
+    subprocess.run(command, check=True, capture_output=True, cwd=tmp_path)
+    # The same command goes on in the same folder: no second run folder, the model and every evaluation in it
+    assert sorted(path.name for path in (logs / "mvrl").iterdir()) == ["Pendulum-v1_1"]
+    assert (run_folder / "Pendulum-v1.zip").is_file()
+    assert list(np.load(run_folder / "evaluations.npz")["timesteps"]) == [100, 200, 300, 400, 500, 600]
+    # The first segment's episodes up to the checkpoint, then the resumed one's (it restarts the cut episode at 300,
+    # which ends at 500), read as one run by SB3's load_results and so by the RL Zoo's plot_train
+    assert sorted(path.name for path in run_folder.glob("*monitor.csv")) == ["0.monitor.csv", "0.until_300.monitor.csv"]
+    episodes = load_results(str(run_folder))
+    assert list(episodes["l"]) == [200, 200] and episodes["t"].is_monotonic_increasing
+    # Resumed with another log folder (-f), the run goes on in a new run folder there
+    shutil.rmtree(folder / "step_600")
+    at = command.index("-f") + 1
+    subprocess.run([*command[:at], str(tmp_path / "other"), *command[at + 1 :]], check=True, capture_output=True, cwd=tmp_path)
+    assert list(np.load(tmp_path / "other" / "mvrl" / "Pendulum-v1_1" / "evaluations.npz")["timesteps"])[-1] == 600
+    assert (run_folder / "0.monitor.csv").is_file()
+    help_text = subprocess.run([sys.executable, str(ROOT / "train.py"), "-h"], capture_output=True, text=True, cwd=tmp_path)
+    assert "--checkpoint-freq" in help_text.stdout and "--algo" in help_text.stdout
+
+
+def test_set_aside_monitor_files_drops_the_episodes_after_the_checkpoint(tmp_path: Path):
+    header = '#{"t_start": 1000.0, "env_id": "Pendulum-v1"}\nr,l,t\n'
+    (tmp_path / "0.monitor.csv").write_text(header + "-1.0,200,5.0\n-2.0,200,15.0\n")
+    (tmp_path / "1.monitor.csv").write_text(header + "-3.0,200,4.0\n")
+    # A segment that started after the checkpoint (a resume killed before its first checkpoint): nothing is kept
+    (tmp_path / "2.monitor.csv").write_text(header.replace("1000.0", "1020.0") + "-4.0,200,1.0\n")
+    (tmp_path / "0.until_100.monitor.csv").write_text(header)
+    written = set_aside_monitor_files(tmp_path, 300, written_at=1010.0)
+    assert written == [tmp_path / "0.until_300.monitor.csv", tmp_path / "1.until_300.monitor.csv"]
+    assert (tmp_path / "0.until_300.monitor.csv").read_text() == header + "-1.0,200,5.0\n"
+    assert (tmp_path / "1.until_300.monitor.csv").read_text() == header + "-3.0,200,4.0\n"
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["0.until_100.monitor.csv", *(path.name for path in written)]
+    # Written before checkpoints recorded their time: every episode is kept
+    (tmp_path / "0.monitor.csv").write_text(header + "-1.0,200,5.0\n-2.0,200,15.0\n")
+    set_aside_monitor_files(tmp_path, 300, written_at=None)
+    assert (tmp_path / "0.until_300.2.monitor.csv").read_text() == header + "-1.0,200,5.0\n-2.0,200,15.0\n"
 
 
 def test_train_py_refuses_other_settings_and_takes_the_seed_of_its_checkpoint(tmp_path: Path):

@@ -21,6 +21,7 @@ step and training goes on; with ``stop_signals`` (SIGTERM, as a scheduler sends 
 stops there after a checkpoint, so that a stop loses no work.
 """
 
+import csv
 import hashlib
 import json
 import os
@@ -235,6 +236,21 @@ class Checkpoint:
                 f"(or after deleting {self.path.parent})."
             )
 
+    def run_folder(self) -> Path | None:
+        """
+        :return: the folder of the logs of the run that wrote this checkpoint, or None when it recorded none
+            (written without one, or before run folders were recorded)
+        """
+        folder = self.state().get("run_folder")
+        return None if folder is None else Path(folder)
+
+    def written_at(self) -> float | None:
+        """
+        :return: when this checkpoint was written (seconds since the epoch), or None for one written before the time
+            was recorded
+        """
+        return self.state().get("time")
+
     def resumed_at(self) -> list[int]:
         """
         :return: the steps at which the run that wrote this checkpoint had resumed (empty: it never stopped)
@@ -275,6 +291,40 @@ class Checkpoint:
         if replay_buffer and self.replay_buffer_path.is_file():
             model.load_replay_buffer(self.replay_buffer_path)  # type: ignore[attr-defined]
         set_random_states(model, self.state()["random"])
+
+
+def set_aside_monitor_files(folder: Path, step: int, written_at: float | None) -> list[Path]:
+    """
+    Keep the monitor files of the run's earlier segments beside the one that the resumed run writes, which would
+    overwrite them: ``<rank>.monitor.csv`` becomes ``<rank>.until_<step>.monitor.csv``, without the episodes that ended
+    after the checkpoint (the resume redoes those steps). SB3's ``load_results``, and so the RL Zoo's ``plot_train``,
+    read every ``*monitor.csv`` of a folder and order the episodes by time, so the run reads as one.
+
+    :param folder: the run folder
+    :param step: the step of the checkpoint the run resumes from
+    :param written_at: when that checkpoint was written (None, for one written before the time was recorded: every
+        episode is kept)
+    :return: the files written
+    """
+    written = []
+    for path in sorted(folder.glob("*.monitor.csv")):
+        rank = path.name.removesuffix(".monitor.csv")
+        if not rank.isdigit():
+            continue
+        header, columns, *rows = path.read_text().splitlines(keepends=True)
+        t_start = float(json.loads(header.removeprefix("#"))["t_start"])
+        t_index = next(csv.reader([columns])).index("t")
+        kept = [row for row in rows if written_at is None or t_start + float(next(csv.reader([row]))[t_index]) <= written_at]
+        if kept:
+            target = folder / f"{rank}.until_{step}.monitor.csv"
+            copy = 1
+            while target.exists():
+                copy += 1
+                target = folder / f"{rank}.until_{step}.{copy}.monitor.csv"
+            target.write_text(header + columns + "".join(kept))
+            written.append(target)
+        path.unlink()
+    return written
 
 
 def _complete(path: Path, hashes: bool = True) -> Checkpoint | None:
@@ -340,6 +390,8 @@ class ResumableCheckpointCallback(CheckpointCallback):
     :param keep: complete checkpoints to keep
     :param settings: the run's settings (algorithm, env, seed, hyperparameters, ...), recorded in each checkpoint;
         :meth:`restore` refuses a checkpoint written with other ones (None: neither recorded nor checked)
+    :param run_folder: the folder of the run's logs (the RL Zoo's run folder), recorded in each checkpoint so that a
+        resume writes into it again (:meth:`Checkpoint.run_folder`)
     :param save_signals: signals that write a checkpoint at the next step, after which training goes on
     :param stop_signals: signals that write a checkpoint at the next step and stop training there
         (:attr:`stopped_by` then names the signal)
@@ -359,6 +411,7 @@ class ResumableCheckpointCallback(CheckpointCallback):
         save_signals: Sequence[int] = (),
         stop_signals: Sequence[int] = (),
         verbose: int = 0,
+        run_folder: str | Path | None = None,
     ):
         if save_freq < 1:
             raise ValueError(f"save_freq must be at least 1, got {save_freq}: pass the calls between two checkpoints.")
@@ -372,6 +425,7 @@ class ResumableCheckpointCallback(CheckpointCallback):
         self.eval_callback = eval_callback
         self.keep = keep
         self.settings = None if settings is None else normalise_settings(settings)
+        self.run_folder = None if run_folder is None else str(run_folder)
         self.save_signals = tuple(signal.Signals(number) for number in save_signals)
         self.stop_signals = tuple(signal.Signals(number) for number in stop_signals)
         #: The stop signal that ended training after its checkpoint, None when training ran its course
@@ -539,6 +593,9 @@ class ResumableCheckpointCallback(CheckpointCallback):
             "seconds": self.seconds_before + time.monotonic() - self._started,
             "evaluations": self._evaluations(),
             "random": random_states(self.model),
+            "run_folder": self.run_folder,
+            # When: what the run logged after this moment (episodes in its monitor files) a resume from here redoes
+            "time": time.time(),
         }
         with open(self._staging / STATE, "wb") as file:
             pickle.dump(state, file)

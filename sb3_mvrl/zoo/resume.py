@@ -23,7 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_mvrl.common.checkpoints import Checkpoint, ResumableCheckpointCallback, normalise_settings
+from sb3_mvrl.common.checkpoints import Checkpoint, ResumableCheckpointCallback, normalise_settings, set_aside_monitor_files
 
 # Signals that write a checkpoint and let training go on, and those that stop it after one (SIGUSR1 is POSIX only)
 SAVE_SIGNALS = tuple(getattr(signal, name) for name in ("SIGUSR1",) if hasattr(signal, name))
@@ -95,6 +95,13 @@ class ResumableExperimentManager(ExperimentManager):
             self.trained_agent = str(self.checkpoint.model_path)
             self.continue_training = True
             print(f"Resuming from {self.checkpoint.path} (step {self.checkpoint.step})")
+            run_folder = self.checkpoint.run_folder()
+            if run_folder is not None and run_folder.is_dir() and run_folder.parent == Path(self.log_path).resolve():
+                # With the same log folder (-f), the run goes on in its own folder rather than in the next one that
+                # the RL Zoo numbers; another -f gets a new run folder there
+                self.save_path = str(run_folder)
+                self.params_path = f"{self.save_path}/{self.env_name}"
+                set_aside_monitor_files(run_folder, self.checkpoint.step, self.checkpoint.written_at())
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         hyperparams, saved_hyperparams = super().read_hyperparameters()
@@ -129,6 +136,7 @@ class ResumableExperimentManager(ExperimentManager):
             save_signals=SAVE_SIGNALS,
             stop_signals=STOP_SIGNALS,
             verbose=self.verbose,
+            run_folder=Path(self.save_path).resolve(),
         )
         # Last, so that an evaluation at a checkpoint's step is in that checkpoint
         self.callbacks.append(self.checkpoint_callback)
