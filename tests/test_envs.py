@@ -140,6 +140,24 @@ def test_layout_table_matches_observation_structure(env_id: str) -> None:
     assert (layout.size, list(layout.position), list(layout.velocity)) == (size, positions, velocities)
 
 
+@pytest.mark.parametrize("env_id", ["Humanoid-v5", "HumanoidStandup-v5"])
+def test_novel_drops_the_bodies_velocities_too(env_id: str) -> None:
+    base = gym.make(env_id)
+    structure = base.unwrapped.observation_structure
+    blocks = {name: length for name, length in structure.items() if name != "skipped_qpos"}
+    starts = dict(zip(blocks, np.cumsum([0, *blocks.values()])[:-1].tolist(), strict=True))
+    velocity = [
+        *range(starts["qvel"], starts["qvel"] + blocks["qvel"]),
+        *range(starts["cvel"], starts["cvel"] + blocks["cvel"]),
+    ]
+    env = make_pomdp(env_id, "novel")
+    assert env.observation_space.shape == (base.observation_space.shape[0] - blocks["qvel"] - blocks["cvel"],)
+    assert sorted(env.get_wrapper_attr("indices")) == velocity
+    observation, _ = env.reset(seed=0)
+    full, _ = base.reset(seed=0)
+    np.testing.assert_array_equal(observation, np.delete(full, velocity))
+
+
 @pytest.mark.parametrize("base_id", list(LAYOUTS))
 @pytest.mark.parametrize("variant", ["NoVel", "NoPos"])
 def test_removed_dimensions_match_base(base_id: str, variant: str) -> None:

@@ -86,7 +86,9 @@ def observation_layout(env: gym.Env) -> ObservationLayout | None:
             offsets[key] = tuple(range(start, start + int(length)))
             start += int(length)
         if start == size:
-            return ObservationLayout(size, offsets["qpos"], offsets["qvel"])
+            # Humanoid's "cvel" (each body's centre-of-mass velocity) is velocity too: NoVel without it would keep
+            # 78 velocity dimensions
+            return ObservationLayout(size, offsets["qpos"], offsets["qvel"] + offsets.get("cvel", ()))
         return None
     spec = env.unwrapped.spec
     if spec is not None and spec.id in OBSERVATION_LAYOUTS:
