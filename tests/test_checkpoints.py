@@ -342,32 +342,56 @@ def test_train_py_resumes_in_its_own_run_folder_and_keeps_the_earlier_episodes(t
     assert sorted(path.name for path in run_folder.glob("*monitor.csv")) == ["0.monitor.csv", "0.until_300.monitor.csv"]
     episodes = load_results(str(run_folder))
     assert list(episodes["l"]) == [200, 200] and episodes["t"].is_monotonic_increasing
+    # A resume that is refused changes nothing in the run folder
+    before = {path.name: path.read_bytes() for path in run_folder.iterdir() if path.is_file()}
+    other = [*command, "--hyperparams", "learning_starts:50", "buffer_size:1000", "policy_kwargs:dict(net_arch=[16])"]
+    assert subprocess.run(other, capture_output=True, cwd=tmp_path).returncode != 0
+    assert {path.name: path.read_bytes() for path in run_folder.iterdir() if path.is_file()} == before
     # Resumed with another log folder (-f), the run goes on in a new run folder there
     shutil.rmtree(folder / "step_600")
     at = command.index("-f") + 1
     subprocess.run([*command[:at], str(tmp_path / "other"), *command[at + 1 :]], check=True, capture_output=True, cwd=tmp_path)
     assert list(np.load(tmp_path / "other" / "mvrl" / "Pendulum-v1_1" / "evaluations.npz")["timesteps"])[-1] == 600
     assert (run_folder / "0.monitor.csv").is_file()
+    # A folder of that name that is not this run's (its logs removed, the number taken by another run): a new one
+    shutil.rmtree(logs)
+    subprocess.run([*command[:-4], "--seed", "2"], check=True, capture_output=True, cwd=tmp_path)
+    foreign = {path.name: path.read_bytes() for path in run_folder.iterdir() if path.is_file()}
+    shutil.rmtree(folder / "step_600")
+    subprocess.run(command, check=True, capture_output=True, cwd=tmp_path)
+    assert sorted(path.name for path in (logs / "mvrl").iterdir()) == ["Pendulum-v1_1", "Pendulum-v1_2"]
+    assert {path.name: path.read_bytes() for path in run_folder.iterdir() if path.is_file()} == foreign
+    assert list(np.load(logs / "mvrl" / "Pendulum-v1_2" / "evaluations.npz")["timesteps"]) == [100, 200, 300, 400, 500, 600]
     help_text = subprocess.run([sys.executable, str(ROOT / "train.py"), "-h"], capture_output=True, text=True, cwd=tmp_path)
     assert "--checkpoint-freq" in help_text.stdout and "--algo" in help_text.stdout
 
 
 def test_set_aside_monitor_files_drops_the_episodes_after_the_checkpoint(tmp_path: Path):
-    header = '#{"t_start": 1000.0, "env_id": "Pendulum-v1"}\nr,l,t\n'
-    (tmp_path / "0.monitor.csv").write_text(header + "-1.0,200,5.0\n-2.0,200,15.0\n")
-    (tmp_path / "1.monitor.csv").write_text(header + "-3.0,200,4.0\n")
+    header = '#{"t_start": 1000.0, "env_id": "Pendulum-v1"}\n'
+    (tmp_path / "0.monitor.csv").write_text(header + "r,l,t\n-1.0,200,5.0\n-2.0,200,15.0\n")
+    # An info_keywords column whose value holds a comma and a newline, and a row torn by a killed process
+    (tmp_path / "1.monitor.csv").write_text(header + 'r,l,t,note\n-3.0,200,4.0,"a,\nb"\n-5.0,20')
     # A segment that started after the checkpoint (a resume killed before its first checkpoint): nothing is kept
-    (tmp_path / "2.monitor.csv").write_text(header.replace("1000.0", "1020.0") + "-4.0,200,1.0\n")
-    (tmp_path / "0.until_100.monitor.csv").write_text(header)
-    written = set_aside_monitor_files(tmp_path, 300, written_at=1010.0)
-    assert written == [tmp_path / "0.until_300.monitor.csv", tmp_path / "1.until_300.monitor.csv"]
-    assert (tmp_path / "0.until_300.monitor.csv").read_text() == header + "-1.0,200,5.0\n"
-    assert (tmp_path / "1.until_300.monitor.csv").read_text() == header + "-3.0,200,4.0\n"
-    assert sorted(path.name for path in tmp_path.iterdir()) == ["0.until_100.monitor.csv", *(path.name for path in written)]
+    (tmp_path / "2.monitor.csv").write_text(header.replace("1000.0", "1020.0") + "r,l,t\n-4.0,200,1.0\n")
+    # An earlier segment's file, from a resume after a later checkpoint than the one resumed from now
+    (tmp_path / "0.until_500.monitor.csv").write_text(header + "r,l,t\n-6.0,200,8.0\n-7.0,200,12.0\n")
+    (tmp_path / "3.monitor.csv").write_text("")
+    with pytest.warns(UserWarning, match="3.monitor.csv is no monitor file that can be read"):
+        written = set_aside_monitor_files(tmp_path, 300, written_at=1010.0)
+    assert sorted(path.name for path in written) == [
+        "0.until_300.monitor.csv",
+        "0.until_500.monitor.csv",
+        "1.until_300.monitor.csv",
+        "3.until_300.monitor.csv",
+    ]
+    assert (tmp_path / "0.until_300.monitor.csv").read_text() == header + "r,l,t\n-1.0,200,5.0\n"
+    assert (tmp_path / "0.until_500.monitor.csv").read_text() == header + "r,l,t\n-6.0,200,8.0\n"
+    assert (tmp_path / "1.until_300.monitor.csv").read_text() == header + 'r,l,t,note\n-3.0,200,4.0,"a,\nb"\n'
+    assert sorted(path.name for path in tmp_path.iterdir()) == sorted(path.name for path in written)
     # Written before checkpoints recorded their time: every episode is kept
-    (tmp_path / "0.monitor.csv").write_text(header + "-1.0,200,5.0\n-2.0,200,15.0\n")
+    (tmp_path / "0.monitor.csv").write_text(header + "r,l,t\n-1.0,200,5.0\n-2.0,200,15.0\n")
     set_aside_monitor_files(tmp_path, 300, written_at=None)
-    assert (tmp_path / "0.until_300.2.monitor.csv").read_text() == header + "-1.0,200,5.0\n-2.0,200,15.0\n"
+    assert (tmp_path / "0.until_300.2.monitor.csv").read_text() == header + "r,l,t\n-1.0,200,5.0\n-2.0,200,15.0\n"
 
 
 def test_train_py_refuses_other_settings_and_takes_the_seed_of_its_checkpoint(tmp_path: Path):

@@ -29,7 +29,8 @@ from sb3_mvrl.envs import (
     observation_layout,
     register_pomdp_envs,
 )
-from sb3_mvrl.envs.registration import ENTRY_POINT, MASK_VELOCITY_ENTRY_POINT, mask_velocity_entry_point
+from sb3_mvrl.envs.registration import ENTRY_POINT, MASK_VELOCITY_ENTRY_POINT
+from sb3_mvrl.envs.wrappers import OBSERVATION_LAYOUTS, ObservationLayout
 
 # Written out independently of the package's table: (observation size, positions, velocities)
 LAYOUTS: dict[str, tuple[int, list[int], list[int]]] = {
@@ -350,11 +351,14 @@ class FrameEnv(gym.Env):
         return np.full((2, 2, 3), self.t, dtype=np.uint8)
 
 
-def test_list_render_modes_collect_frames_as_for_the_base_id() -> None:
+def test_list_render_modes_collect_frames_as_for_the_base_id(monkeypatch: pytest.MonkeyPatch) -> None:
     gym.register("FrameBase-v0", entry_point=FrameEnv, max_episode_steps=10)
+    # The RL Zoo's NoVel ids, where rl_zoo3 has not registered them, take the same path
+    monkeypatch.setitem(OBSERVATION_LAYOUTS, "FrameBase-v0", ObservationLayout(2, (0,), (1,)))
+    gym.register("FrameNoVel-v0", entry_point=MASK_VELOCITY_ENTRY_POINT, kwargs={"env_id": "FrameBase-v0"})
     gym.register("FrameFlicker-v0", entry_point=ENTRY_POINT, kwargs={"env_id": "FrameBase-v0", "kind": "flicker", "p": 0.5})
     try:
-        for env_id in ("FrameBase-v0", "FrameFlicker-v0"):
+        for env_id in ("FrameBase-v0", "FrameFlicker-v0", "FrameNoVel-v0"):
             env = gym.make(env_id, render_mode="rgb_array_list")
             env.reset(seed=0)
             env.step(env.action_space.sample())
@@ -368,11 +372,7 @@ def test_list_render_modes_collect_frames_as_for_the_base_id() -> None:
             env.reset(seed=0)
             assert env.render_mode == "rgb_array" and env.render().shape == (2, 2, 3)
     finally:
-        del gym.registry["FrameBase-v0"], gym.registry["FrameFlicker-v0"]
-    # The RL Zoo's NoVel ids, where rl_zoo3 has not registered them, take the same path
-    env = mask_velocity_entry_point("Pendulum-v1", render_mode="rgb_array_list")
-    assert isinstance(env, gym.wrappers.RenderCollection) and env.render_mode == "rgb_array_list"
-    assert env.unwrapped.render_mode == "rgb_array"
+        del gym.registry["FrameBase-v0"], gym.registry["FrameFlicker-v0"], gym.registry["FrameNoVel-v0"]
 
 
 def test_options_are_forwarded() -> None:

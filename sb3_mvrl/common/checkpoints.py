@@ -23,6 +23,7 @@ stops there after a checkpoint, so that a stop loses no work.
 
 import csv
 import hashlib
+import io
 import json
 import os
 import pickle
@@ -293,37 +294,79 @@ class Checkpoint:
         set_random_states(model, self.state()["random"])
 
 
+def _episodes_until(text: str, written_at: float | None) -> tuple[str, list[list[str]], int] | None:
+    """
+    :param text: a monitor file: a ``#{json}`` header line, the column names, one row per episode
+    :param written_at: keep the episodes that ended by then (None: all)
+    :return: the header line, the rows to keep (a torn row, as a killed process leaves, is dropped) and the number
+        dropped; None when the header or the column names cannot be read
+    """
+    header, _, body = text.partition("\n")
+    rows = list(csv.reader(io.StringIO(body)))
+    try:
+        t_start = float(json.loads(header.removeprefix("#"))["t_start"])
+        t_index = rows[0].index("t")
+    except (ValueError, KeyError, TypeError, IndexError):
+        return None
+    columns, kept = rows[0], [rows[0]]
+    for row in rows[1:]:
+        try:
+            ended = t_start + float(row[t_index])
+        except (ValueError, IndexError):
+            continue
+        if len(row) == len(columns) and (written_at is None or ended <= written_at):
+            kept.append(row)
+    return header + "\n", kept, len(rows) - len(kept)
+
+
+def _write_rows(path: Path, header: str, rows: list[list[str]]) -> None:
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerows(rows)
+    path.write_text(header + buffer.getvalue())
+
+
 def set_aside_monitor_files(folder: Path, step: int, written_at: float | None) -> list[Path]:
     """
     Keep the monitor files of the run's earlier segments beside the one that the resumed run writes, which would
-    overwrite them: ``<rank>.monitor.csv`` becomes ``<rank>.until_<step>.monitor.csv``, without the episodes that ended
-    after the checkpoint (the resume redoes those steps). SB3's ``load_results``, and so the RL Zoo's ``plot_train``,
-    read every ``*monitor.csv`` of a folder and order the episodes by time, so the run reads as one.
+    overwrite them: ``<rank>.monitor.csv`` becomes ``<rank>.until_<step>.monitor.csv``. Every monitor file of the
+    folder loses the episodes that ended after the checkpoint was written, since the resume redoes those steps (those
+    of an earlier ``until_`` file too, for a resume from an older checkpoint). SB3's ``load_results``, and so the RL
+    Zoo's ``plot_train``, read every ``*monitor.csv`` of a folder and order the episodes by time, so the run reads as
+    one. A file whose header cannot be read is set aside as it is, with a warning.
 
     :param folder: the run folder
     :param step: the step of the checkpoint the run resumes from
     :param written_at: when that checkpoint was written (None, for one written before the time was recorded: every
         episode is kept)
-    :return: the files written
+    :return: the files written or rewritten
     """
-    written = []
+    written: list[Path] = []
     for path in sorted(folder.glob("*.monitor.csv")):
         rank = path.name.removesuffix(".monitor.csv")
-        if not rank.isdigit():
-            continue
-        header, columns, *rows = path.read_text().splitlines(keepends=True)
-        t_start = float(json.loads(header.removeprefix("#"))["t_start"])
-        t_index = next(csv.reader([columns])).index("t")
-        kept = [row for row in rows if written_at is None or t_start + float(next(csv.reader([row]))[t_index]) <= written_at]
-        if kept:
+        current = rank.isdigit()
+        target = path
+        if current:
             target = folder / f"{rank}.until_{step}.monitor.csv"
             copy = 1
             while target.exists():
                 copy += 1
                 target = folder / f"{rank}.until_{step}.{copy}.monitor.csv"
-            target.write_text(header + columns + "".join(kept))
+        episodes = _episodes_until(path.read_text(), written_at)
+        if episodes is None:
+            warnings.warn(f"{path} is no monitor file that can be read: set aside as it is.", stacklevel=2)
+            if current:
+                path.rename(target)
+                written.append(target)
+            continue
+        header, rows, dropped = episodes
+        if len(rows) == 1:
+            # No episode ended before the checkpoint
+            path.unlink()
+        elif current or dropped:
+            _write_rows(target, header, rows)
+            if current:
+                path.unlink()
             written.append(target)
-        path.unlink()
     return written
 
 
@@ -390,12 +433,12 @@ class ResumableCheckpointCallback(CheckpointCallback):
     :param keep: complete checkpoints to keep
     :param settings: the run's settings (algorithm, env, seed, hyperparameters, ...), recorded in each checkpoint;
         :meth:`restore` refuses a checkpoint written with other ones (None: neither recorded nor checked)
-    :param run_folder: the folder of the run's logs (the RL Zoo's run folder), recorded in each checkpoint so that a
-        resume writes into it again (:meth:`Checkpoint.run_folder`)
     :param save_signals: signals that write a checkpoint at the next step, after which training goes on
     :param stop_signals: signals that write a checkpoint at the next step and stop training there
         (:attr:`stopped_by` then names the signal)
     :param verbose: 1: print a line per checkpoint
+    :param run_folder: the folder of the run's logs (the RL Zoo's run folder), recorded in each checkpoint so that a
+        resume writes into it again (:meth:`Checkpoint.run_folder`)
     """
 
     #: Seconds after which a repeated stop signal is a second request, not the first one delivered twice

@@ -784,6 +784,7 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
             model.env_id = None
         elif model.env_id is not None:
             env_id = model.env_id
+            new_env = None
             try:
                 new_env = model._wrap_env(maybe_make_env(env_id, model.verbose), model.verbose)
                 # Seeded and reset as SB3 seeds and resets an env passed to load: the saved last observation is
@@ -792,6 +793,8 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
                     new_env.seed(model.seed)
                 model.set_env(new_env, force_reset=True)
             except Exception as error:
+                if new_env is not None:
+                    new_env.close()
                 # As SB3 does without a saved env: the model still predicts, and learn() asks for an env
                 warnings.warn(
                     f"The model was created from env id {env_id!r}, which cannot be made here "

@@ -237,7 +237,8 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         noise = self.action_noise
         if isinstance(noise, VectorizedActionNoise):
             noise = noise.base_noise
-        return noise is self._built_action_noise
+        # Unset before _setup_model (a model built with _init_setup_model=False)
+        return noise is getattr(self, "_built_action_noise", None)
 
     def save(
         self,

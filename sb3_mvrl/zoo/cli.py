@@ -45,8 +45,11 @@ def train() -> None:
     parser = argparse.ArgumentParser(add_help=False, usage=argparse.SUPPRESS)
     resume.add_arguments(parser)
     if {"-h", "--help"} & set(sys.argv[1:]):
-        # The RL Zoo's parser prints its own options and exits: ours first, since it never sees them
+        # The RL Zoo's parser prints its own options and exits: ours first, since it never sees them (and no
+        # checkpoint is looked up, which reads the replay buffer through)
         print(parser.format_help().replace("options:", "sb3_mvrl's resumable checkpoints:", 1))
+        zoo_train.train()
+        return
     ours, sys.argv[1:] = parser.parse_known_args(sys.argv[1:])
     if ours.checkpoint_freq < 0:
         raise SystemExit(f"--checkpoint-freq must be at least 0, got {ours.checkpoint_freq}.")

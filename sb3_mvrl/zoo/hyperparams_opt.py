@@ -11,7 +11,7 @@ from sb3_mvrl.mvrl.policies import VIEWS
 
 # Names of the RL Zoo's off-policy net sizes (small [64, 64], medium [256, 256], big [400, 300])
 NET_ARCH_NAMES = ["small", "medium", "big"]
-# Two categoricals that trials stored before their deprecated choices left the search space hold:
+# Trials stored before the deprecated options left the search space hold two categoricals:
 # - "history_input", what the history GRU read: the observations as they are, through symlog (history_symlog), or
 #   each dimension divided by max(1, RMS / 2), fitted after exploration (history_unit_scale at its defaults; a trial
 #   stored before the policy defaults' version 1, docs/changelog.md, ran it with the running RMS and a bound of 1).

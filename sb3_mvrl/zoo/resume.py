@@ -28,6 +28,8 @@ from sb3_mvrl.common.checkpoints import Checkpoint, ResumableCheckpointCallback,
 # Signals that write a checkpoint and let training go on, and those that stop it after one (SIGUSR1 is POSIX only)
 SAVE_SIGNALS = tuple(getattr(signal, name) for name in ("SIGUSR1",) if hasattr(signal, name))
 STOP_SIGNALS = (signal.SIGTERM,)
+# In a run folder: the checkpoint folder of the run that writes into it
+RUN_MARK = ".checkpoint_dir"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -95,13 +97,6 @@ class ResumableExperimentManager(ExperimentManager):
             self.trained_agent = str(self.checkpoint.model_path)
             self.continue_training = True
             print(f"Resuming from {self.checkpoint.path} (step {self.checkpoint.step})")
-            run_folder = self.checkpoint.run_folder()
-            if run_folder is not None and run_folder.is_dir() and run_folder.parent == Path(self.log_path).resolve():
-                # With the same log folder (-f), the run goes on in its own folder rather than in the next one that
-                # the RL Zoo numbers; another -f gets a new run folder there
-                self.save_path = str(run_folder)
-                self.params_path = f"{self.save_path}/{self.env_name}"
-                set_aside_monitor_files(run_folder, self.checkpoint.step, self.checkpoint.written_at())
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         hyperparams, saved_hyperparams = super().read_hyperparameters()
@@ -121,9 +116,34 @@ class ResumableExperimentManager(ExperimentManager):
             settings["eval_env_kwargs"] = self.eval_env_kwargs
         self.settings = normalise_settings(settings)
         if self.checkpoint is not None:
-            # Before any env or model is built
+            # Before any env or model is built, and before anything in the run folder changes
             self.checkpoint.check_settings(self.settings)
+            self._go_on_in_the_run_folder(self.checkpoint)
         return hyperparams, saved_hyperparams
+
+    def _go_on_in_the_run_folder(self, checkpoint: Checkpoint) -> None:
+        """
+        With the same log folder (-f), the run goes on in its own run folder rather than in the next one that the RL
+        Zoo numbers (another -f, or a folder that is gone, gets a new one there). The folder must carry this run's
+        mark: a run folder of that name may have been removed and its number taken by another run since.
+
+        :param checkpoint: the checkpoint the run resumes from
+        """
+        run_folder = checkpoint.run_folder()
+        if run_folder is None or run_folder.parent != Path(self.log_path).resolve():
+            return
+        mark = run_folder / RUN_MARK
+        if not mark.is_file() or mark.read_text() != str(self.checkpoint_dir.resolve()):
+            return
+        # Read by create_log_folder, create_envs (the monitor files), create_callbacks and the final save, all later
+        self.save_path = str(run_folder)
+        self.params_path = f"{self.save_path}/{self.env_name}"
+        set_aside_monitor_files(run_folder, checkpoint.step, checkpoint.written_at())
+
+    def create_log_folder(self) -> None:
+        super().create_log_folder()
+        # Marks the run folder as this run's, whose checkpoints are in checkpoint_dir (see _go_on_in_the_run_folder)
+        (Path(self.save_path) / RUN_MARK).write_text(str(self.checkpoint_dir.resolve()))
 
     def create_callbacks(self) -> None:
         super().create_callbacks()
