@@ -194,8 +194,22 @@ def test_the_n_step_target_bootstraps_after_the_segment(algo_class):
             actor_features = model.policy.actor_features(*inputs, target=True)
             q = model._min_target_q(features, model.actor_target(actor_features).clamp(-1, 1))
         th.testing.assert_close(target, data.returns + (1 - data.last.dones) * data.discounts * q)
-    with pytest.raises(ValueError, match="n_steps must be a positive int"):
+    with pytest.raises(ValueError, match="n_steps must be at least 1"):
         algo_class("MlpMultiViewPolicy", "PendulumNoVel-v1", n_steps=0)
+
+
+@pytest.mark.parametrize("setting", [{"n_steps": 2.0}, {"n_steps": True}, {"n_clusters": 2.5}, {"cluster_freq": 0}])
+def test_step_and_cluster_counts_are_positive_ints(setting):
+    (name,) = setting
+    with pytest.raises(ValueError, match=f"{name} must be at least 1 \\(an int\\)"):
+        MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", **setting)
+
+
+def test_the_buffer_checks_n_steps():
+    space = spaces.Box(-1, 1, (2,))
+    for n_steps in (0, 1.5):
+        with pytest.raises(ValueError, match="n_steps must be at least 1"):
+            MultiViewReplayBuffer(100, space, space, n_steps=n_steps)
 
 
 def test_n_steps_reach_the_buffer_from_the_model_only():

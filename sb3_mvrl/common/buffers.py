@@ -8,7 +8,12 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_mvrl.common.checks import check_cluster_sample_ratio, check_history_length, check_optimize_memory_usage
+from sb3_mvrl.common.checks import (
+    check_cluster_sample_ratio,
+    check_history_length,
+    check_optimize_memory_usage,
+    check_positive_int,
+)
 
 # Cluster labels: -1 (unlabelled) or a cluster index, so at most MAX_CLUSTERS clusters
 LABEL_DTYPE = np.int16
@@ -96,6 +101,7 @@ class MultiViewReplayBuffer(ReplayBuffer):
         check_optimize_memory_usage(optimize_memory_usage)
         check_history_length(history_length)
         check_cluster_sample_ratio(cluster_sample_ratio)
+        check_positive_int(n_steps=n_steps)
         super().__init__(
             buffer_size,
             observation_space,
@@ -105,8 +111,6 @@ class MultiViewReplayBuffer(ReplayBuffer):
             optimize_memory_usage=False,
             handle_timeout_termination=handle_timeout_termination,
         )
-        if n_steps < 1:
-            raise ValueError(f"n_steps must be at least 1 (1: one-step targets), got {n_steps}.")
         self.history_length = history_length
         self.n_steps = n_steps
         self.gamma = gamma

@@ -29,6 +29,7 @@ from sb3_mvrl.common.checks import (
     check_history_length,
     check_non_negative,
     check_optimize_memory_usage,
+    check_positive_int,
 )
 from sb3_mvrl.common.clustering import MultiViewKMeans
 from sb3_mvrl.common.deprecation import warn_deprecated_options
@@ -223,16 +224,13 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         """
         check_history_length(self.history_length)
         check_cluster_sample_ratio(self.cluster_sample_ratio)
-        if self.n_clusters < 1 or self.cluster_freq < 1:
-            raise ValueError(f"n_clusters and cluster_freq must be positive, got {self.n_clusters} and {self.cluster_freq}.")
+        check_positive_int(n_clusters=self.n_clusters, cluster_freq=self.cluster_freq, n_steps=self.n_steps)
         if self.n_clusters > MAX_CLUSTERS:
             raise ValueError(
                 f"n_clusters={self.n_clusters} exceeds {MAX_CLUSTERS}, the most that the replay buffer's "
                 f"{np.dtype(LABEL_DTYPE).name} cluster labels hold: pass n_clusters <= {MAX_CLUSTERS}."
             )
         check_non_negative(future_coef=self.future_coef)
-        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, (int, np.integer)) or self.n_steps < 1:
-            raise ValueError(f"n_steps must be a positive int (1: one-step targets), got {self.n_steps!r}.")
         if isinstance(self.history_learning_rate, (int, float)) and self.history_learning_rate <= 0:
             raise ValueError(
                 f"history_learning_rate must be positive, got {self.history_learning_rate}: pass None to use learning_rate."
