@@ -1,4 +1,4 @@
-# Every target creates .venv on first use: torch 2.13.0 (the CPU wheel) first, then the package with its test, docs,
+# Every target creates .venv on first use: torch 2.13.0 first (pinned, so that no other torch build is pulled in), then the package with its test, docs,
 # cluster (Ray, for the benchmark runner's test), export (ONNX, for sb3_mvrl.export) and release (build, twine) extras.
 VENV ?= .venv
 PYTHON := $(VENV)/bin/python

@@ -79,9 +79,12 @@ def commit(root: Path = CHECKOUT) -> str:
     """
     :param root: a checkout (default: this one)
     :return: the commit it holds, with ``-dirty`` when its code (the package, ``hyperparams/``, ``train.py``, the
-        benchmark scripts) differs from it, or ``unknown`` outside git
+        benchmark scripts) differs from it, or ``unknown`` outside git or without it (a cluster node)
     """
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root)
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root)
+    except FileNotFoundError:
+        return "unknown"
     if head.returncode != 0:
         return "unknown"
     code = ["sb3_mvrl", "hyperparams", "train.py", "benchmarks/*.py"]

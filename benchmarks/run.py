@@ -58,6 +58,7 @@ from sb3_mvrl.envs.registration import VARIANTS, base_env_id
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).resolve().parent / "results"
+LOGS = ROOT / "logs" / "benchmarks"
 MUJOCO_STEPS = 100_000
 # The long suite: the budget users run, evaluated every 2e4 steps
 LONG_STEPS = 1_000_000
@@ -474,6 +475,21 @@ def ablation_jobs() -> list[Job]:
     ]
 
 
+# The variable that points train.py at other hyperparameter files (sb3_mvrl.zoo.HYPERPARAMS_ENV_VAR: not imported, since
+# sb3_mvrl.zoo imports the RL Zoo, which registers its own PendulumNoVel-v1 over ours)
+HYPERPARAMS_ENV_VAR = "SB3_MVRL_HYPERPARAMS"
+# Environment variables of the launching machine that a Ray worker's train.py needs as the local one has them
+RAY_ENV_VARS = (HYPERPARAMS_ENV_VAR, "MUJOCO_GL")
+
+
+def hyperparams_folder() -> Path:
+    """
+    :return: the folder of the hyperparameter files that ``train.py`` reads: ``$SB3_MVRL_HYPERPARAMS``, or this
+        checkout's ``hyperparams/``
+    """
+    return Path(os.environ.get(HYPERPARAMS_ENV_VAR) or ROOT / "hyperparams")
+
+
 def file_entry(algo: str, env: str) -> dict[str, Any]:
     """
     The hyperparameter file's entry for ``env`` (or its ``default`` entry), as ``train.py`` would read it.
@@ -482,7 +498,7 @@ def file_entry(algo: str, env: str) -> dict[str, Any]:
     :param env: the env id
     :return: the entry
     """
-    with open(ROOT / "hyperparams" / f"{algo}.yml") as file:
+    with open(hyperparams_folder() / f"{algo}.yml") as file:
         entries = yaml.safe_load(file)
     return entries.get(env, entries.get("default", {}))
 
@@ -899,15 +915,16 @@ def run_ray(
     checkpoints: Path | None = None,
 ) -> int:
     """
-    Run the jobs as Ray tasks of one CPU each, and write each result here as it comes back.
+    Run the jobs as Ray tasks of ``threads`` CPUs each, and write each result here as it comes back.
 
     On a cluster (``address``) the checkout travels to the workers as Ray's ``working_dir``; each node needs the
     package's dependencies installed (``pip install -e ".[cluster]"``). A job's checkpoints must be where the worker
     that resumes it finds them: on a cluster, pass ``checkpoints`` on a filesystem that every node mounts at the same
     path.
 
+    :param logs: the root of the RL Zoo log folders; on a cluster, relative to each worker's copy of the checkout
     :param address: a Ray cluster's address, or None for a local Ray instance
-    :param n_cpus: CPUs of the local Ray instance, so jobs at a time (unused on a cluster)
+    :param n_cpus: jobs at a time on the local Ray instance, which gets ``n_cpus * threads`` CPUs (unused on a cluster)
     :param checkpoint_freq: steps between two checkpoints of a job (0: none)
     :param checkpoints: the root of the checkpoint folders (default: the results root)
     :return: the number of failed jobs
@@ -915,15 +932,19 @@ def run_ray(
     checkpoints = (checkpoints or results).resolve()
     import ray
 
+    # Ray pickles a function of __main__ by value, with the globals it reads (a lock, an event: neither pickles); the
+    # same function of the imported module goes by reference, and the workers import it
+    import run as importable
+
+    passed = {name: os.environ[name] for name in RAY_ENV_VARS if name in os.environ}
     # Workers import this module (and results_io) from the benchmarks folder: here, or in the checkout Ray unpacks
     if address is None:
-        ray.init(num_cpus=n_cpus, runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).resolve().parent)}})
+        env_vars = {**passed, "PYTHONPATH": str(Path(__file__).resolve().parent)}
+        ray.init(num_cpus=n_cpus * threads, runtime_env={"env_vars": env_vars})
     else:
         excludes = ["logs/", ".git/", ".venv/"]
-        ray.init(
-            address=address,
-            runtime_env={"working_dir": str(ROOT), "excludes": excludes, "env_vars": {"PYTHONPATH": "benchmarks"}},
-        )
+        env_vars = {**passed, "PYTHONPATH": "benchmarks"}
+        ray.init(address=address, runtime_env={"working_dir": str(ROOT), "excludes": excludes, "env_vars": env_vars})
     claimed: list[Job] = []
     try:
         for job in jobs:
@@ -934,7 +955,7 @@ def run_ray(
         # Workers on a cluster have the checkout without its .git: the commit is this one's
         driver_commit = commit(ROOT)
         # On a cluster, workers run the checkout that Ray unpacked in their working directory
-        task = ray.remote(num_cpus=1)(run_job)
+        task = ray.remote(num_cpus=threads)(importable.run_job)
         root = None if address is None else Path(".")
         pending = {task.remote(job, logs, threads, root, checkpoint_freq, checkpoints): job for job in claimed}
         failed = 0
@@ -945,6 +966,11 @@ def run_ray(
                 result = ray.get(done)
                 result.record["commit"] = driver_commit
                 finish(result, results, checkpoints)
+            except importable.JobStopped as stopped:
+                # Not a failure (a preempted node): the job goes on from its checkpoint at the next run. Ray raises the
+                # task's exception as a subclass of its class, here of the imported module's
+                print(f"{job.folder}: {stopped}", flush=True)
+                continue
             except Exception as error:
                 print(f"{job.folder}: {error!r}", flush=True)
                 failed += 1
@@ -977,7 +1003,13 @@ def main() -> None:
     parser.add_argument("--backend", choices=["local", "ray"], default="local")
     parser.add_argument("--address", default=None, help="address of a Ray cluster (ray backend; default: a local Ray)")
     parser.add_argument("--results", type=Path, default=RESULTS)
-    parser.add_argument("--logs", type=Path, default=ROOT / "logs" / "benchmarks")
+    parser.add_argument(
+        "--logs",
+        type=Path,
+        default=None,
+        help="root of the RL Zoo log folders (default: logs/benchmarks in this checkout; on a Ray cluster, in each worker's "
+        "copy of it)",
+    )
     parser.add_argument(
         "--checkpoint-freq",
         type=int,
@@ -1021,15 +1053,23 @@ def main() -> None:
             flush=True,
         )
     if args.backend == "ray":
-        failed = run_ray(
-            todo, args.results, args.logs, args.threads, args.address, args.jobs, args.checkpoint_freq, checkpoints
-        )
+        on_cluster = args.address is not None
+        if on_cluster and args.checkpoint_dir is None and args.checkpoint_freq > 0:
+            print(
+                "warning: on a cluster, a job resumes only where its checkpoints are: pass --checkpoint-dir on a "
+                "filesystem that every node mounts at the same path",
+                flush=True,
+            )
+        # A relative folder is the worker's: the launching machine's absolute paths need not exist on a node
+        logs = args.logs or (LOGS.relative_to(ROOT) if on_cluster else LOGS)
+        failed = run_ray(todo, args.results, logs, args.threads, args.address, args.jobs, args.checkpoint_freq, checkpoints)
     else:
         # Passed on to the jobs: a stop (SIGTERM) then loses no work, and SIGUSR1 asks each job for a checkpoint now
         for number in (signal.SIGTERM, getattr(signal, "SIGUSR1", None)):
             if number is not None:
                 signal.signal(number, forward_signal)
-        failed = run_local(todo, args.results, args.logs, args.jobs, args.threads, args.checkpoint_freq, checkpoints)
+        logs = args.logs or LOGS
+        failed = run_local(todo, args.results, logs, args.jobs, args.threads, args.checkpoint_freq, checkpoints)
     if failed:
         sys.exit(f"{failed} of {len(todo)} jobs failed")
     if _stopping.is_set():

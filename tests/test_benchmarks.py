@@ -280,13 +280,24 @@ def test_the_processor_is_named_with_what_its_arithmetic_depends_on(tmp_path: Pa
     assert results_io.processor(tmp_path / "absent").endswith(f", avx512f unknown, {torch_isa}")
 
 
-def test_ray_backend_runs_a_suite(tmp_path: Path):
+def test_ray_backend_runs_a_suite(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     pytest.importorskip("ray")
     jobs = run.suite_jobs("smoke")
     # The commit before the runs: what the records must hold, whatever happens to the checkout meanwhile
     driver_commit = run.commit(run.ROOT)
-    failed = run.run_ray(jobs, tmp_path / "results", tmp_path / "logs", threads=1, address=None, n_cpus=2)
-    assert failed == 0
+    # The hyperparameter files that the launching machine names reach the workers' train.py: a copy here, whose one
+    # change (tau) the configs below show
+    files = tmp_path / "hyperparams"
+    shutil.copytree(run.ROOT / "hyperparams", files)
+    for algo in ("td3", "mvrl"):
+        entries = yaml.safe_load((files / f"{algo}.yml").read_text())
+        entries["Pendulum-v1"]["tau"] = 0.03
+        (files / f"{algo}.yml").write_text(yaml.safe_dump(entries))
+    monkeypatch.setenv(run.HYPERPARAMS_ENV_VAR, str(files))
+    # Through the command line, as a user runs it: there run_job is a function of __main__, which Ray cannot pickle
+    command = [sys.executable, str(BENCHMARKS / "run.py"), "smoke", "--backend", "ray", "--jobs", "2"]
+    command += ["--results", str(tmp_path / "results"), "--logs", str(tmp_path / "logs")]
+    subprocess.run(command, capture_output=True, text=True, check=True, timeout=600)
     for job in jobs:
         folder = tmp_path / "results" / job.folder
         record = json.loads((folder / "run.json").read_text())
@@ -302,7 +313,7 @@ def test_ray_backend_runs_a_suite(tmp_path: Path):
         # MVRL's record says how often it clustered: never by default, every 40 steps with clustering on
         assert record.get("n_clusterings") == {"td3": None, "mvrl": 0, "mvrl_clustering": 10}[job.name or job.algo]
         config = dict(yaml.load((folder / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
-        assert config["learning_starts"] == 100 and config["buffer_size"] == 1_000
+        assert config["learning_starts"] == 100 and config["buffer_size"] == 1_000 and config["tau"] == 0.03
 
 
 def fake_run(

@@ -1,6 +1,7 @@
 """Resumable checkpoints: atomic writes, torn ones passed over, resumes through the API, train.py and run.py."""
 
 import contextlib
+import fcntl
 import json
 import os
 import re
@@ -25,8 +26,10 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_mvrl import MVRL
 from sb3_mvrl.common import checkpoints
 from sb3_mvrl.common.checkpoints import (
+    CheckpointFolderInUseError,
     CheckpointMismatchError,
     ResumableCheckpointCallback,
+    hold_checkpoint_folder,
     latest_checkpoint,
     set_aside_monitor_files,
 )
@@ -59,7 +62,7 @@ def test_a_checkpoint_holds_what_a_resume_needs(tmp_path: Path):
     checkpoint = latest_checkpoint(folder)
     assert checkpoint is not None and checkpoint.step == 300
     # The two newest complete ones are kept, nothing staged is left
-    assert sorted(path.name for path in folder.iterdir()) == ["step_150", "step_300"]
+    assert sorted(path.name for path in folder.iterdir()) == [checkpoints.WRITER_LOCK, "step_150", "step_300"]
     names = {path.name for path in checkpoint.path.iterdir()}
     assert names == {
         "model.zip",
@@ -269,7 +272,7 @@ def test_signals_write_a_checkpoint_now_and_a_stop_signal_ends_training_after_it
     model.learn(1_000, callback=[_SendSignal({150: signal.SIGUSR1, 260: signal.SIGUSR2}), eval_callback, callback])
     # SIGUSR1 wrote a checkpoint at its step and training went on; SIGUSR2 wrote one and stopped training there
     assert model.num_timesteps == 260 and callback.stopped_by == signal.SIGUSR2
-    steps = sorted(int(path.name.removeprefix("step_")) for path in (tmp_path / "checkpoint").iterdir())
+    steps = sorted(int(path.name.removeprefix("step_")) for path in (tmp_path / "checkpoint").glob("step_*"))
     assert steps == [100, 150, 200, 260]
     # The handlers of before are back once training ends
     assert (signal.getsignal(signal.SIGUSR1), signal.getsignal(signal.SIGUSR2)) == before
@@ -281,7 +284,7 @@ def test_signals_write_a_checkpoint_now_and_a_stop_signal_ends_training_after_it
     model.learn(500 - model.num_timesteps, callback=[eval_callback, callback], reset_num_timesteps=False)
     assert callback.stopped_by is None and model.num_timesteps == 500
     assert eval_callback.evaluations_timesteps == [100, 200, 300, 400, 500]
-    steps = sorted(int(path.name.removeprefix("step_")) for path in (tmp_path / "checkpoint").iterdir())
+    steps = sorted(int(path.name.removeprefix("step_")) for path in (tmp_path / "checkpoint").glob("step_*"))
     assert steps == [100, 150, 200, 260, 300, 400, 500]
     assert latest_checkpoint(tmp_path / "checkpoint").resumed_at() == [260]
 
@@ -423,6 +426,44 @@ def test_train_py_refuses_other_settings_and_takes_the_seed_of_its_checkpoint(tm
     assert latest_checkpoint(folder).step == 800 and latest_checkpoint(folder).resumed_at() == [600]
     (run_folder,) = (tmp_path / "longer" / "mvrl").glob("Pendulum-v1_*")
     assert list(np.load(run_folder / "evaluations.npz")["timesteps"]) == [100, 200, 300, 400, 500, 600, 700, 800]
+
+
+# Holds a checkpoint folder's writer lock until its stdin closes
+HOLD_FOLDER = (
+    "import sys; from sb3_mvrl.common.checkpoints import hold_checkpoint_folder; "
+    "hold_checkpoint_folder(sys.argv[1]); print('held', flush=True); sys.stdin.read()"
+)
+
+
+def test_one_process_at_a_time_writes_a_checkpoint_folder(tmp_path: Path):
+    folder = tmp_path / "checkpoint"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD_FOLDER, str(folder)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline() == "held\n"
+        with pytest.raises(CheckpointFolderInUseError, match="Another process writes checkpoints into"):
+            hold_checkpoint_folder(folder)
+        # The API's callback refuses before it changes anything: the holder's staging folder is left alone
+        (folder / f"{checkpoints.STAGING}123").mkdir()
+        model = _model(_env())
+        with pytest.raises(CheckpointFolderInUseError):
+            model.learn(200, callback=ResumableCheckpointCallback(100, folder))
+        assert (folder / f"{checkpoints.STAGING}123").is_dir() and latest_checkpoint(folder) is None
+        # train.py refuses too, before it looks for a checkpoint or makes a run folder
+        command = [sys.executable, str(ROOT / "train.py"), *TRAIN, "-f", str(tmp_path / "logs")]
+        command += ["--checkpoint-freq", "300", "--checkpoint-dir", str(folder)]
+        refused = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path)
+        assert refused.returncode != 0 and "CheckpointFolderInUseError" in refused.stderr
+        assert not (tmp_path / "logs").exists()
+    finally:
+        holder.communicate("")
+    # Once the holder has ended, a run writes the folder, and lets go of it when its training ends
+    model.learn(200, callback=ResumableCheckpointCallback(100, folder))
+    assert latest_checkpoint(folder).step == 200 and not (folder / f"{checkpoints.STAGING}123").exists()
+    with open(folder / checkpoints.WRITER_LOCK) as lock:
+        # Another open file of the lock: free only if no process, this one included, holds it
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
 
 
 def _wait_for(predicate, seconds: float = 120) -> None:

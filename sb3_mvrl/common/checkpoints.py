@@ -21,6 +21,7 @@ step and training goes on; with ``stop_signals`` (SIGTERM, as a scheduler sends 
 stops there after a checkpoint, so that a stop loses no work.
 """
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -37,13 +38,18 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks, so none is taken
+    fcntl = None  # type: ignore[assignment]
 
 PREFIX = "step_"
 STAGING = ".partial-"
@@ -53,10 +59,59 @@ REPLAY_BUFFER = "replay_buffer.pkl"
 VEC_NORMALIZE = "vecnormalize.pkl"
 STATE = "state.pkl"
 HISTORY_INPUT_SCALE = "history_input_scale.jsonl"
+WRITER_LOCK = ".writer.lock"
 # What the history input-scale records read: the newest transitions of the replay buffer
 HISTORY_INPUT_TRANSITIONS = 10_000
 _EVALUATIONS = ("evaluations_timesteps", "evaluations_results", "evaluations_length", "evaluations_successes")
 _EVAL_SCALARS = ("best_mean_reward", "last_mean_reward")
+
+
+class CheckpointFolderInUseError(RuntimeError):
+    """Another process writes checkpoints into the folder."""
+
+
+# The checkpoint folders whose writer lock this process holds, with the open file that holds it
+_writer_locks: dict[Path, IO[str]] = {}
+
+
+def hold_checkpoint_folder(folder: str | Path) -> None:
+    """
+    Take the checkpoint folder's writer lock, until :func:`release_checkpoint_folder` or the end of this process (a
+    folder it already holds: nothing to do). One process at a time writes a folder, so that two runs of it (a
+    scheduler's requeue beside a process that still runs) never delete or prune each other's checkpoints. The lock is
+    an advisory ``flock`` on ``<folder>/.writer.lock``, let go when the process ends, however it ends; on a shared
+    filesystem it holds across machines where the filesystem has locks (NFSv4 has). Where there are no such locks
+    (Windows), none is taken.
+
+    :param folder: the checkpoint folder (created if needed)
+    :raises CheckpointFolderInUseError: when another process holds it
+    """
+    path = Path(folder).resolve()
+    if path in _writer_locks or fcntl is None:
+        return
+    path.mkdir(parents=True, exist_ok=True)
+    file = open(path / WRITER_LOCK, "a")  # noqa: SIM115  (kept open: the open file holds the lock)
+    try:
+        fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        file.close()
+        raise CheckpointFolderInUseError(
+            f"Another process writes checkpoints into {path} (it holds {path / WRITER_LOCK}): stop it before this run "
+            "resumes, or give this run a checkpoint folder of its own."
+        ) from None
+    _writer_locks[path] = file
+
+
+def release_checkpoint_folder(folder: str | Path) -> None:
+    """
+    Let go of a checkpoint folder's writer lock before this process ends (one it does not hold: nothing to do).
+
+    :param folder: the checkpoint folder
+    """
+    file = _writer_locks.pop(Path(folder).resolve(), None)
+    if file is not None:
+        with contextlib.suppress(OSError):
+            file.close()
 
 
 class CheckpointMismatchError(ValueError):
@@ -415,6 +470,10 @@ class ResumableCheckpointCallback(CheckpointCallback):
     earlier resumes, the random states and, for a model with a history GRU, one record per checkpoint of the RMS
     of its scaled input over the newest transitions (``history_input_scale.jsonl``).
 
+    One process at a time writes a checkpoint folder: from the start of training to its end the callback holds the
+    folder's writer lock (:func:`hold_checkpoint_folder`), and another run of the same folder then raises
+    :class:`CheckpointFolderInUseError` before it changes anything there.
+
     A checkpoint is also written when training ends at a step that has none. The ``keep`` newest complete ones are
     kept, so that a torn newest one (a disk that lost its last write) still leaves one to resume from.
 
@@ -484,6 +543,7 @@ class ResumableCheckpointCallback(CheckpointCallback):
         self._started = time.monotonic()
         self._staging: Path | None = None
         self._last_saved_step = -1
+        self._holds_lock = False
 
     def restore(self, checkpoint: Checkpoint) -> None:
         """
@@ -531,6 +591,10 @@ class ResumableCheckpointCallback(CheckpointCallback):
                 f"The checkpoint was written by a run with {self._restored_n_envs} envs; this one has "
                 f"{self.model.n_envs}: resume it with {self._restored_n_envs} envs."
             )
+        # Before anything in the folder changes: the staging folders below are another live process's otherwise. A lock
+        # this callback takes is let go when training ends; one the process held before (train.py's) is kept
+        self._holds_lock = Path(self.save_path).resolve() not in _writer_locks
+        hold_checkpoint_folder(self.save_path)
         # A staging folder left by a killed process is never a checkpoint
         for stale in Path(self.save_path).glob(f"{STAGING}*"):
             shutil.rmtree(stale, ignore_errors=True)
@@ -601,6 +665,9 @@ class ResumableCheckpointCallback(CheckpointCallback):
                 self.save()
         finally:
             self.restore_signal_handlers()
+            if self._holds_lock:
+                release_checkpoint_folder(self.save_path)
+                self._holds_lock = False
             # A stop asked for after the last step (during the last update or the final save) is still a stop
             if self.stopped_by is None and self._received in self.stop_signals:
                 self.stopped_by = self._received

@@ -10,7 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from sb3_mvrl.common.checkpoints import latest_checkpoint
+from sb3_mvrl.common.checkpoints import hold_checkpoint_folder, latest_checkpoint
 from sb3_mvrl.zoo import resume
 from sb3_mvrl.zoo.registration import loading_for_inference, register
 
@@ -58,6 +58,9 @@ def train() -> None:
         return
     if ours.checkpoint_dir is None:
         raise SystemExit("--checkpoint-freq needs --checkpoint-dir: the folder where the run's checkpoints go.")
+    # Before the look-up, and for the whole run: another train.py that writes this folder (or goes on in the run folder
+    # it records) refuses to start rather than pruning this one's checkpoints
+    hold_checkpoint_folder(ours.checkpoint_dir)
     # Looked up once: each look reads the replay buffer through to check its hash
     checkpoint = latest_checkpoint(ours.checkpoint_dir)
     sys.argv[1:] = resume.seed_arguments(sys.argv[1:], checkpoint)
