@@ -382,7 +382,7 @@ def test_load_with_a_history_length_that_contradicts_the_saved_model_raises(tmp_
     [
         ({"policy_delay": 0}, "policy_delay must be at least 1"),
         ({"exploration_noise": -0.1}, "exploration_noise must be non-negative"),
-        ({"cluster_freq": 0}, "cluster_freq must be positive"),
+        ({"cluster_freq": 0}, "cluster_freq must be at least 1"),
         ({"cluster_sample_ratio": 1.5}, "cluster_sample_ratio must be in"),
         ({"history_learning_rate": 0.0}, "history_learning_rate must be positive"),
         ({"clustering_kwargs": {"n_init": 0}}, "n_init"),
