@@ -485,3 +485,17 @@ def test_the_seed_of_a_checkpoint_is_added_only_to_a_command_that_gives_none(tmp
     # A seed given in any form argparse reads as --seed is the command's own (a different one is then refused)
     for given in (["--seed", "3"], ["--seed=3"], ["--se", "3"], ["--see=3"]):
         assert seed_arguments(given, checkpoint) == given
+
+
+def test_the_benchmark_runner_reads_the_hyperparameter_folder_that_train_py_reads(tmp_path: Path, monkeypatch):
+    # benchmarks/run.py cannot import sb3_mvrl.zoo (it imports the RL Zoo): its copy of the lookup must agree
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import run
+
+    from sb3_mvrl.zoo import HYPERPARAMS_ENV_VAR, hyperparams_folder
+
+    assert run.HYPERPARAMS_ENV_VAR == HYPERPARAMS_ENV_VAR
+    assert run.hyperparams_folder().resolve() == hyperparams_folder()
+    (tmp_path / "mvrl.yml").write_text("default: {}\n")
+    monkeypatch.setenv(HYPERPARAMS_ENV_VAR, str(tmp_path))
+    assert run.hyperparams_folder().resolve() == hyperparams_folder() == tmp_path.resolve()
