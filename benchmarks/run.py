@@ -968,8 +968,9 @@ def run_ray(
                 finish(result, results, checkpoints)
             except importable.JobStopped as stopped:
                 # Not a failure (a preempted node): the job goes on from its checkpoint at the next run. Ray raises the
-                # task's exception as a subclass of its class, here of the imported module's
-                print(f"{job.folder}: {stopped}", flush=True)
+                # task's exception as a subclass of its class, here of the imported module's, whose text is the
+                # worker's traceback: the message is the cause's
+                print(f"{job.folder}: {getattr(stopped, 'cause', stopped)}", flush=True)
                 continue
             except Exception as error:
                 print(f"{job.folder}: {error!r}", flush=True)

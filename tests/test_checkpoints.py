@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -663,6 +664,49 @@ def test_ray_backend_resumes_a_checkpointed_job(tmp_path: Path):
     record = json.loads((results / job.folder / "run.json").read_text())
     assert record["resumed_at"] == [300] and record["steps"] == 600
     assert list(np.load(results / job.folder / "evaluations.npz")["timesteps"]) == [400, 600]
+
+
+def _train_py_processes(marker: str) -> list[int]:
+    """The pids of the train.py processes whose command line holds ``marker``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        with contextlib.suppress(OSError):
+            arguments = (entry / "cmdline").read_bytes().split(b"\0")
+            if any(argument.endswith(b"train.py") for argument in arguments) and marker.encode() in arguments:
+                pids.append(int(entry.name))
+    return pids
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the worker's train.py through /proc")
+def test_a_job_stopped_on_a_ray_worker_is_not_a_failure_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture):
+    pytest.importorskip("ray")
+    job, _ = _tiny_job(1_200, 200)
+    results, shared = tmp_path / "results", tmp_path / "shared"
+    folder = run.checkpoint_folder(job, shared)
+    stopped: list[int] = []
+
+    def preempt() -> None:
+        # As a node's shutdown does: SIGTERM to the worker's train.py alone, once its first checkpoint is written
+        _wait_for(lambda: latest_checkpoint(folder) is not None, seconds=300)
+        (pid,) = _train_py_processes(str(folder))
+        os.kill(pid, signal.SIGTERM)
+        stopped.append(pid)
+
+    watcher = threading.Thread(target=preempt, daemon=True)
+    watcher.start()
+    failed = run.run_ray([job], results, tmp_path / "logs", 1, None, 1, checkpoint_freq=300, checkpoints=shared)
+    watcher.join(timeout=10)
+    assert stopped, "the worker's train.py was never found"
+    step = latest_checkpoint(folder).step
+    # Stopped after a checkpoint at the signal's step: not counted as failed, no result, the claim given back
+    assert failed == 0 and 300 <= step < job.steps
+    assert f"{job.folder}: stopped by SIGTERM, checkpoint at step {step}" in capsys.readouterr().out
+    assert not (results / job.folder / "run.json").exists() and not (results / job.folder / run.RUNNING).exists()
+    # The same job, run again, goes on from that checkpoint
+    assert run.run_local([job], results, tmp_path / "logs", n_jobs=1, threads=1, checkpoint_freq=300, checkpoints=shared) == 0
+    record = json.loads((results / job.folder / "run.json").read_text())
+    assert record["resumed_at"] == [step]
+    assert list(np.load(results / job.folder / "evaluations.npz")["timesteps"]) == [200, 400, 600, 800, 1000, 1200]
 
 
 def test_the_documented_resume_example_runs_and_resumes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
