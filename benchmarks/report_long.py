@@ -199,19 +199,31 @@ def setting_rule_line(runs: list[Run]) -> str:
     )
 
 
+def final_model_records(runs: list[Run], path: Path) -> list[dict]:
+    """
+    :param runs: every run of the suite
+    :param path: a jsonl of records about models (``state_probe.jsonl``, ``policy_check.jsonl``)
+    :return: the records of the runs' final models, in the file's order (a record of an earlier checkpoint, or of a
+        run that is not in the results, is left out)
+    """
+    records = [json.loads(line) for line in path.read_text().splitlines() if line] if path.is_file() else []
+    finished = {f"long/{run.name}/{run.record['env']}_{run.record['seed']}": run for run in runs}
+    kept = []
+    for record in records:
+        run = finished.get(record.get("run") or "")
+        if run is not None and record["num_timesteps"] == run.record["steps"]:
+            kept.append(record)
+    return kept
+
+
 def probe_lines(runs: list[Run], probes: Path) -> list[str]:
     """
     :param runs: every run of the suite
     :param probes: ``state_probe.jsonl``
     :return: Markdown rows of the state-probe records of the runs' final models (none: no row)
     """
-    records = [json.loads(line) for line in probes.read_text().splitlines() if line] if probes.is_file() else []
-    finished = {f"long/{run.name}/{run.record['env']}_{run.record['seed']}": run for run in runs}
     rows = []
-    for record in records:
-        run = finished.get(record.get("run") or "")
-        if run is None or record["num_timesteps"] != run.record["steps"]:
-            continue
+    for record in final_model_records(runs, probes):
         r2 = record["r2"]
         rows.append(
             f"| {record['run'].removeprefix('long/')} | {r2['features']['removed']:.3f} | "
@@ -230,6 +242,39 @@ def probe_lines(runs: list[Run], probes: Path) -> list[str]:
         "",
         "| run | features | two observations | observation | probe steps |",
         "|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def policy_check_lines(runs: list[Run], checks: Path) -> list[str]:
+    """
+    :param runs: every run of the suite
+    :param checks: ``policy_check.jsonl``
+    :return: Markdown rows of the policy checks of the runs' final models (none: no row)
+    """
+    records = final_model_records(runs, checks)
+    rows = []
+    for record in records:
+        velocity = "" if record["x_velocity"] is None else f"{record['x_velocity']:.2f}"
+        rows.append(
+            f"| {record['run'].removeprefix('long/')} | {record['return']:.1f} | {velocity} | {record['saturated']:.3f} | "
+            f"{record['pre_tanh_mean']:.2f} / {record['pre_tanh_max']:.1f} | {record['pinned']:.3f} | "
+            f"{record['q1']:.1f} / {record['discounted_return']:.1f} | {record['episodes']} |"
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "### Does the policy use what it knows?",
+        "",
+        "`benchmarks/policy_check.py` on each finished run's final model, on its own deterministic episodes: the share "
+        "of action components at the bounds (|a| > 0.99); the actor's output before its tanh (mean and largest size); "
+        f"pinned, the share of components past {records[0]['pinned_pre_tanh']:g} before the tanh (which passes the actor "
+        "under 1% of the critic's gradient) while the critic's gradient points back inside; and the critic's Q1 beside "
+        f"the discounted return that followed (a truncated episode's last {records[0]['horizon']} steps left out).",
+        "",
+        "| run | return | x-velocity | saturated | pre-tanh mean / max | pinned | Q1 / discounted return | episodes |",
+        "|---|---|---|---|---|---|---|---|",
         *rows,
     ]
 
@@ -292,6 +337,7 @@ def long_section(results: Path, docs: Path) -> str:
         if reference is not None:
             lines += ["", f"The dashed line: {reference[0]}, {reference[1]:.0f}; a reference line, not a baseline."]
     lines += probe_lines(runs, results.parent / "state_probe.jsonl")
+    lines += policy_check_lines(runs, results.parent / "policy_check.jsonl")
     scaled = [(folder, scale_records(folder)) for folder in sorted(results.glob("*/*")) if scale_records(folder)]
     if scaled:
         lines += [

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch as th
 import yaml
+from stable_baselines3 import TD3
 
 from sb3_mvrl import MVRL
 from sb3_mvrl.mvrl.policies import MultiViewPolicy
@@ -910,6 +911,70 @@ def test_the_state_probe_scores_what_a_linear_map_recovers_and_names_the_removed
     # The previous observation of a step is the observation of the step before (the first step's is its own)
     np.testing.assert_array_equal(first["previous"][1:], first["observation"][:-1])
     assert set(state_probe.probe(data, alpha=1e-3)) == {"features", "observation", "two_observations"}
+
+
+def test_the_policy_check_measures_saturation_and_calibration():
+    import policy_check
+
+    # The discounted return from each step to the end
+    np.testing.assert_allclose(policy_check.discounted_returns(np.array([1.0, 2.0, 4.0]), 0.5), [3.0, 4.0, 4.0])
+    # Two made-up episodes of one-dimensional actions: one truncated (its last step left out of the calibration), one
+    # terminated (all its steps count)
+    truncated = {
+        "pre_tanh": np.array([[5.0], [0.1], [-4.0]]),
+        "grad": np.array([[-1.0], [1.0], [-1.0]]),
+        "q1": np.array([10.0, 20.0, 99.0]),
+        "reward": np.array([1.0, 1.0, 1.0]),
+        "x_velocity": np.array([1.0, 2.0, 3.0]),
+        "terminated": np.array(False),
+    }
+    terminated = {**truncated, "pre_tanh": np.array([[0.0], [0.0], [6.0]]), "terminated": np.array(True)}
+    for episode in (truncated, terminated):
+        episode["action"] = np.tanh(episode["pre_tanh"])
+    summary = policy_check.summarise([truncated, terminated], gamma=1.0, horizon=1)
+    # Saturated: 5, -4 and 6. Pinned (past 3, the critic pulling inward): 5 and 6, whose gradient -1 points back
+    # inside; not -4, for which the same gradient points outward
+    assert summary["saturated"] == pytest.approx(3 / 6)
+    assert summary["pinned"] == pytest.approx(2 / 6) and summary["saturated_inward"] == pytest.approx(2 / 3)
+    # Q1 on the kept steps (2 of the truncated, 3 of the terminated) against the returns that followed
+    assert summary["calibration_steps"] == 5
+    assert summary["q1"] == pytest.approx(np.mean([10, 20, 10, 20, 99]))
+    assert summary["discounted_return"] == pytest.approx(np.mean([3, 2, 3, 2, 1]))
+    assert summary["return"] == 3.0 and summary["x_velocity"] == 2.0 and summary["pre_tanh_max"] == 6.0
+
+    # On a model: the check acts as predict does (the same rewards, step for step), and its gradient is the critic's
+    model = MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", learning_starts=10, buffer_size=100, seed=1)
+    episode = policy_check.rollout(model, "PendulumNoVel-v1", seed=3)
+    env = gym.make("PendulumNoVel-v1")
+    observation, _ = env.reset(seed=3)
+    state, start, rewards = model.policy.initial_state(1), True, []
+    for _ in range(len(episode["reward"])):
+        action, state = model.predict(observation[None], state=state, episode_start=np.array([start]), deterministic=True)
+        start = False
+        observation, reward, *_ = env.step(action[0])
+        rewards.append(reward)
+    np.testing.assert_allclose(episode["reward"], rewards, rtol=1e-6)
+    assert episode["pre_tanh"].shape == episode["grad"].shape == (200, 1) and episode["q1"].shape == (200,)
+    assert np.isnan(episode["x_velocity"]).all() and not bool(episode["terminated"])
+    # dQ1/da against a finite difference of the critic at the first step
+    observation, _ = gym.make("PendulumNoVel-v1").reset(seed=3)
+    pre_tanh, q1, grad = policy_check.actor_and_critic(model, observation, model.policy.initial_state(1))
+    inputs = (th.as_tensor(observation[None]), *(th.as_tensor(array) for array in model.policy.initial_state(1)))
+    with th.no_grad():
+        features = model.policy.critic.features_extractor(*inputs)
+        q = [model.policy.critic.q1_forward(features, th.tanh(pre_tanh)[None] + step).item() for step in (-1e-3, 1e-3)]
+    assert grad.item() == pytest.approx((q[1] - q[0]) / 2e-3, rel=2e-2, abs=1e-4)
+    assert q1 == pytest.approx(sum(q) / 2, abs=1e-3)
+    # SB3's TD3 (the oracle): the same measures, on the full observation
+    oracle = TD3("MlpPolicy", "Pendulum-v1", learning_starts=10, buffer_size=100, seed=1)
+    episode = policy_check.rollout(oracle, "Pendulum-v1", seed=3)
+    env = gym.make("Pendulum-v1")
+    observation, _ = env.reset(seed=3)
+    rewards = []
+    for _ in range(len(episode["reward"])):
+        observation, reward, *_ = env.step(oracle.predict(observation, deterministic=True)[0])
+        rewards.append(reward)
+    np.testing.assert_allclose(episode["reward"], rewards, rtol=1e-6)
 
 
 def test_reproduce_compares_every_episode_and_names_the_first_step_that_differs():

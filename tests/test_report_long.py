@@ -133,3 +133,30 @@ def test_the_state_probe_of_a_final_model_is_shown_with_its_run(tmp_path: Path):
     section = report_long.long_section(results, docs)
     rows = [line for line in section.splitlines() if line.startswith("| mvrl/")]
     assert rows == ["| mvrl/HalfCheetahNoVel-v5_1 | 0.950 | 0.910 | 0.660 | 4000 |"]
+
+
+def test_the_policy_check_of_a_final_model_is_shown_with_its_run(tmp_path: Path):
+    results, docs = tmp_path / "long", tmp_path / "docs"
+    docs.mkdir()
+    fake_long_run(results, "mvrl", "HalfCheetahNoVel-v5", 1, [500.0] * 50)
+    fake_long_run(results, "mvrl", "PendulumNoVel-v1", 1, [-150.0] * 50)
+    check = {"return": 4030.4, "x_velocity": 4.4748, "saturated": 0.5478, "pre_tanh_mean": 4.529, "pre_tanh_max": 32.73}
+    check.update(pinned=0.0707, q1=353.12, discounted_return=409.78, episodes=3, horizon=400, pinned_pre_tanh=3.0)
+    records = [
+        # The final model's, one of an earlier checkpoint, one of a run not in the results; a task without x-velocity
+        {"run": "long/mvrl/HalfCheetahNoVel-v5_1", "num_timesteps": 1_000_000, **check},
+        {"run": "long/mvrl/HalfCheetahNoVel-v5_1", "num_timesteps": 500_000, **check, "return": 1.0},
+        {"run": "long/mvrl/HopperNoVel-v5_1", "num_timesteps": 1_000_000, **check},
+        {"run": "long/mvrl/PendulumNoVel-v1_1", "num_timesteps": 1_000_000, **check, "x_velocity": None},
+    ]
+    (tmp_path / "policy_check.jsonl").write_text("".join(json.dumps(record) + "\n" for record in records))
+    section = report_long.long_section(results, docs)
+    assert "### Does the policy use what it knows?" in section and "last 400 steps left out" in section
+    rows = [line for line in section.splitlines() if line.startswith("| mvrl/")]
+    assert rows == [
+        "| mvrl/HalfCheetahNoVel-v5_1 | 4030.4 | 4.47 | 0.548 | 4.53 / 32.7 | 0.071 | 353.1 / 409.8 | 3 |",
+        "| mvrl/PendulumNoVel-v1_1 | 4030.4 |  | 0.548 | 4.53 / 32.7 | 0.071 | 353.1 / 409.8 | 3 |",
+    ]
+    # Without records, no section
+    (tmp_path / "policy_check.jsonl").unlink()
+    assert "Does the policy use" not in report_long.long_section(results, docs)
