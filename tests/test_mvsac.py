@@ -19,6 +19,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_mvrl import MVRL, MVSAC, MultiViewSACPolicy
+from sb3_mvrl.common import defaults
 from sb3_mvrl.common.policies import POLICY_OPTIONS, MultiViewBasePolicy
 from sb3_mvrl.mvrl.policies import VIEWS, MultiViewPolicy
 
@@ -217,7 +218,9 @@ def test_actor_loss_leaves_the_shared_encoder_without_gradient(algo, share):
         assert (before is None and parameter.grad is None) or th.equal(before, parameter.grad)
 
 
-@pytest.mark.parametrize("ent_coef, learned, initial", [("auto", True, 1.0), ("auto_0.1", True, 0.1), (0.05, False, 0.05)])
+@pytest.mark.parametrize(
+    "ent_coef, learned, initial", [("auto", True, 1.0), ("auto_0.1", True, 0.1), (0.05, False, 0.05), ("0.05", False, 0.05)]
+)
 def test_ent_coef_forms(ent_coef, learned, initial):
     model = tiny(MVSAC, ent_coef=ent_coef, seed=0)
     if learned:
@@ -242,6 +245,8 @@ def test_target_entropy_defaults_to_minus_the_action_dimension():
     env = gym.make("Pendulum-v1")
     assert tiny(MVSAC, env).target_entropy == -1.0
     assert tiny(MVSAC, env, target_entropy=-0.5).target_entropy == -0.5
+    # As text too, as SB3's float() reads it (a value from a config file or a command line)
+    assert tiny(MVSAC, env, target_entropy="-0.5").target_entropy == -0.5
 
 
 def test_targets_are_the_critics_and_move_every_target_update_interval():
@@ -269,12 +274,51 @@ def test_targets_are_the_critics_and_move_every_target_update_interval():
         ({"target_entropy": "high"}, "target_entropy must be 'auto'"),
         ({"target_entropy": None}, "target_entropy must be 'auto'"),
         ({"use_sde": True}, "Pass use_sde=False"),
+        ({"ent_coef": "autox"}, "ent_coef must be 'auto', 'auto_<initial value>'"),
+        ({"ent_coef": "-0.1"}, "ent_coef must be 'auto', 'auto_<initial value>'"),
+        ({"target_entropy": "nan"}, "target_entropy must be 'auto'"),
+        # SAC's other gSDE options: accepted at SB3's defaults (test below), refused otherwise
+        ({"sde_sample_freq": 4}, "does not support gSDE \\(sde_sample_freq=4\\).*Pass sde_sample_freq=-1"),
+        ({"use_sde_at_warmup": True}, "does not support gSDE \\(use_sde_at_warmup=True\\).*Pass use_sde_at_warmup=False"),
         ({"target_update_interval": 0}, "target_update_interval must be at least 1"),
     ],
 )
 def test_bad_sac_inputs_raise_at_construction(kwargs, match):
     with pytest.raises(ValueError, match=match):
         tiny(MVSAC, **kwargs)
+
+
+def test_sac_settings_at_sb3_defaults_are_accepted():
+    model = tiny(MVSAC, sde_sample_freq=-1, use_sde_at_warmup=False, use_sde=False)
+    assert (model.sde_sample_freq, model.use_sde_at_warmup, model.use_sde) == (-1, False, False)
+
+
+@pytest.mark.parametrize(
+    "algo, policy, expected",
+    [(MVSAC, MultiViewPolicy, "MultiViewSACPolicy"), (MVRL, MultiViewSACPolicy, "MultiViewPolicy")],
+)
+def test_the_other_algorithms_policy_is_refused_at_construction(algo, policy, expected):
+    # sb3_mvrl.MlpMultiViewPolicy is MVRL's: with MVSAC it failed only at the first gradient step
+    with pytest.raises(
+        ValueError, match=rf"^{algo.__name__} needs a policy of class {expected} or a subclass, got .*{policy.__name__}.*"
+    ) as error:
+        algo(policy, "Pendulum-v1", **TINY)
+    assert 'pass "MlpMultiViewPolicy"' in str(error.value) and f"sb3_mvrl.{expected}" in str(error.value)
+    # A subclass of the right one is fine
+    subclass = type("Custom", (algo.policy_aliases["MlpMultiViewPolicy"],), {})
+    assert isinstance(algo(subclass, "Pendulum-v1", **TINY).policy, subclass)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_deferred_setup_builds_the_model_that_construction_builds(algo):
+    # SB3's pattern for subclasses (DDPG on TD3): construct without setting up, then _setup_model()
+    deferred = tiny(algo, seed=0, _init_setup_model=False)
+    deferred._setup_model()
+    built = tiny(algo, seed=0)
+    assert deferred.policy_defaults_version == built.policy_defaults_version == defaults.POLICY_DEFAULTS_VERSION
+    assert deferred.policy_kwargs == built.policy_kwargs
+    for a, b in zip(deferred.policy.state_dict().values(), built.policy.state_dict().values(), strict=True):
+        assert th.equal(a, b)
 
 
 @pytest.mark.parametrize("algo", ALGOS)

@@ -4,6 +4,7 @@ the checks of their settings, the learning-rate groups, save/load, and the skele
 writes its own update only (:meth:`MultiViewOffPolicyAlgorithm._train_step`).
 """
 
+import contextvars
 import io
 import pathlib
 import time
@@ -40,6 +41,10 @@ from sb3_mvrl.common.torch_layers import MultiViewCritic, check_spaces, future_l
 SelfMultiViewOffPolicyAlgorithm = TypeVar("SelfMultiViewOffPolicyAlgorithm", bound="MultiViewOffPolicyAlgorithm")
 
 Losses = dict[str, list[th.Tensor]]
+
+
+# Set while load() builds a model from its file (SB3's load constructs it with _init_setup_model=False)
+_loading: contextvars.ContextVar[bool] = contextvars.ContextVar("loading", default=False)
 
 
 class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
@@ -213,6 +218,10 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         self._last_clustering_step = 0
         # SB3's own n-step buffer is not used (ours rebuilds the windows at t+n too): set after SB3's __init__
         self.n_steps = n_steps
+        # The version of the defaults that the policy is built at: today's for a new model, whenever it is set up
+        # (SB3's _init_setup_model=False and a later _setup_model() too); a loaded model's file gives its own, and a
+        # file that names none was saved before versions were recorded
+        self.policy_defaults_version = 0 if _loading.get() else defaults.POLICY_DEFAULTS_VERSION
         self.allow_non_finite = allow_non_finite
         # Per-env windows of the training rollouts (kept apart from the states that predict() hands out)
         self._history: HistoryState | None = None
@@ -222,6 +231,15 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         Check the values that ``__init__`` and ``load(**kwargs)`` set, before anything is built from them, so that a
         bad value fails at once rather than at the first update or clustering. Subclasses add their own.
         """
+        # Each algorithm's policy of the name "MlpMultiViewPolicy", or a subclass: MVRL's and MVSAC's differ in their
+        # actor, and the other's would fail only at the first gradient step, after learning_starts
+        expected = self.policy_aliases["MlpMultiViewPolicy"]
+        if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, expected)):
+            name = type(self).__name__
+            raise ValueError(
+                f"{name} needs a policy of class {expected.__name__} or a subclass, got {self.policy_class!r}: pass "
+                f'"MlpMultiViewPolicy" (the name: {name}\'s own) or sb3_mvrl.{expected.__name__}.'
+            )
         check_history_length(self.history_length)
         check_cluster_sample_ratio(self.cluster_sample_ratio)
         check_positive_int(n_clusters=self.n_clusters, cluster_freq=self.cluster_freq, n_steps=self.n_steps)
@@ -239,14 +257,6 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
         MultiViewKMeans(n_clusters=self.n_clusters, **self.clustering_kwargs).check_params()
         # Here, so that a model loaded with a deprecated setting warns as one built with it does
         warn_deprecated_options({"batch_size_growth": self.batch_size_growth}, {"batch_size_growth": False})
-
-    # The defaults' version of a model that recorded none: saved before versions were recorded
-    policy_defaults_version: int = 0
-
-    def _setup_new_model(self) -> None:
-        """Build a new model (not a loaded one) at today's defaults, and record their version with it."""
-        self.policy_defaults_version = defaults.POLICY_DEFAULTS_VERSION
-        self._setup_model()
 
     def _setup_model(self) -> None:
         # A loaded model gets the options that it did not name at the values of its version, not today's defaults
@@ -768,15 +778,19 @@ class MultiViewOffPolicyAlgorithm(OffPolicyAlgorithm):
             the saved one
         :return: the new model
         """
-        model = super().load(
-            path,
-            env=env,
-            device=device,
-            custom_objects=custom_objects,
-            print_system_info=print_system_info,
-            force_reset=force_reset,
-            **kwargs,
-        )
+        token = _loading.set(True)
+        try:
+            model = super().load(
+                path,
+                env=env,
+                device=device,
+                custom_objects=custom_objects,
+                print_system_info=print_system_info,
+                force_reset=force_reset,
+                **kwargs,
+            )
+        finally:
+            _loading.reset(token)
         if env is not None:
             # The model now runs on the env passed here: a later plain load must not bring back the saved id's env
             model.env_id = None

@@ -197,7 +197,7 @@ class MVRL(MultiViewOffPolicyAlgorithm):
         self.target_policy_noise = target_policy_noise
 
         if _init_setup_model:
-            self._setup_new_model()
+            self._setup_model()
 
     def _check_params(self) -> None:
         super()._check_params()

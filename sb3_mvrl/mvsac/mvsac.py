@@ -27,6 +27,9 @@ def initial_ent_coef(ent_coef: Any) -> float | None:
     :raises ValueError: for any other value, with the forms that are accepted
     """
     forms = "'auto', 'auto_<initial value>' (e.g. 'auto_0.1') or a non-negative float"
+    if isinstance(ent_coef, str) and not ent_coef.startswith("auto"):
+        # A number as text, as SB3's float(ent_coef) reads it (a value from a config file or a command line)
+        ent_coef = _as_float(ent_coef)
     if isinstance(ent_coef, str):
         if ent_coef == "auto":
             return 1.0
@@ -44,6 +47,17 @@ def initial_ent_coef(ent_coef: Any) -> float | None:
     if isinstance(ent_coef, bool) or not isinstance(ent_coef, numbers.Real) or not ent_coef >= 0:
         raise ValueError(f"ent_coef must be {forms}, got {ent_coef!r}.")
     return None
+
+
+def _as_float(text: str) -> float | str:
+    """
+    :param text: a setting given as text
+    :return: its value as a float, or the text itself where it is not a number
+    """
+    try:
+        return float(text)
+    except ValueError:
+        return text
 
 
 class MVSAC(MultiViewOffPolicyAlgorithm):
@@ -105,6 +119,8 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         counted over the whole training (SB3's SAC counts them within each ``train()`` call)
     :param target_entropy: target entropy when learning ``ent_coef`` (``"auto"``: ``-dim(A)``)
     :param use_sde: not supported (gSDE): must be False
+    :param sde_sample_freq: gSDE's, not supported: must be -1 (SB3's default)
+    :param use_sde_at_warmup: gSDE's, not supported: must be False
     :param history_length: number of past (observation, action) pairs the policy sees
     :param future_coef: weight of the future head's auxiliary loss
     :param n_clusters: number of clusters of the multi-view clustering
@@ -156,6 +172,8 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         target_update_interval: int = 1,
         target_entropy: str | float = "auto",
         use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
         history_length: int = 15,
         future_coef: float = 1.0,
         n_clusters: int = 3,
@@ -205,6 +223,8 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
             device=device,
         )
         self.use_sde = use_sde
+        self.sde_sample_freq = sde_sample_freq
+        self.use_sde_at_warmup = use_sde_at_warmup
         self.target_entropy = target_entropy
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef = ent_coef
@@ -212,13 +232,22 @@ class MVSAC(MultiViewOffPolicyAlgorithm):
         self.ent_coef_optimizer: th.optim.Adam | None = None
 
         if _init_setup_model:
-            self._setup_new_model()
+            self._setup_model()
 
     def _check_params(self) -> None:
         super()._check_params()
         check_use_sde(self.use_sde, "MVSAC", MultiViewSACPolicy._exploration)
+        # SAC's other gSDE options, accepted at SB3's defaults so that SAC settings carry over
+        for option, default in (("sde_sample_freq", -1), ("use_sde_at_warmup", False)):
+            if getattr(self, option) != default:
+                raise ValueError(
+                    f"MVSAC does not support gSDE ({option}={getattr(self, option)!r}): "
+                    f"{MultiViewSACPolicy._exploration}. Pass {option}={default!r} (SB3's default) or leave it out."
+                )
         initial_ent_coef(self.ent_coef)
         target_entropy = self.target_entropy
+        if isinstance(target_entropy, str) and target_entropy != "auto":
+            target_entropy = _as_float(target_entropy)
         is_number = isinstance(target_entropy, numbers.Real) and not isinstance(target_entropy, bool)
         if target_entropy != "auto" and not (is_number and np.isfinite(target_entropy)):
             raise ValueError(f"target_entropy must be 'auto' (-dim(A)) or a float, got {target_entropy!r}.")
