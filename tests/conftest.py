@@ -5,6 +5,7 @@ from typing import NamedTuple
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
 
 # The smallest MVRL policy: for tests of the buffer, sampling and the API, not of learning
@@ -174,3 +175,39 @@ def assert_buffer_matches_logs(buffer, logs: list[list[Step]], env=None) -> int:
 def env_logs(vec_env) -> list[list[Step]]:
     """The log of the CountingEnv behind each column of a DummyVecEnv (possibly inside VecNormalize)."""
     return [list(env.unwrapped.log) for env in vec_env.unwrapped.envs]
+
+
+def perturb(module: th.nn.Module) -> None:
+    """Move every parameter off its initial value, so that a comparison after a load cannot pass on reseeding alone."""
+    generator = th.Generator().manual_seed(12345)
+    with th.no_grad():
+        for parameter in module.parameters():
+            parameter.add_(0.01 * th.randn(parameter.shape, generator=generator, dtype=parameter.dtype))
+
+
+# The settings of an RL Zoo entry that reach the model as attributes of the same name
+ZOO_MODEL_SETTINGS = ("learning_starts", "gamma", "batch_size", "tau", "gradient_steps", "history_length", "n_steps")
+ZOO_MODEL_SETTINGS += ("cluster_freq", "cluster_sample_ratio", "ent_coef", "target_update_interval")
+
+
+def assert_zoo_entry_reached(model, entry: dict) -> None:
+    """
+    Check that an RL Zoo entry's settings are the model's: the scalar ones, ``learning_rate`` and ``train_freq`` where
+    they are numbers, every item of ``policy_kwargs`` and the noise's scale.
+
+    :param model: the model that the RL Zoo's experiment manager built for the entry
+    :param entry: the hyperparameter file's entry, as read from YAML
+    """
+    for key in ZOO_MODEL_SETTINGS:
+        if key in entry:
+            assert getattr(model, key) == entry[key], key
+    if isinstance(entry.get("learning_rate"), float):
+        assert model.lr_schedule(1.0) == entry["learning_rate"]
+    if isinstance(entry.get("train_freq"), int):
+        assert model.train_freq.frequency == entry["train_freq"]
+    if "policy_kwargs" in entry:
+        # The RL Zoo evaluates the text as Python; our files use dict(...) only
+        expected = eval(entry["policy_kwargs"], {"__builtins__": {}, "dict": dict})
+        assert {key: model.policy_kwargs.get(key) for key in expected} == expected
+    if "noise_std" in entry:
+        np.testing.assert_allclose(model.action_noise._sigma, entry["noise_std"])

@@ -4,6 +4,7 @@ import contextlib
 import fcntl
 import json
 import os
+import pickle
 import re
 import shutil
 import signal
@@ -161,14 +162,25 @@ def test_an_sb3_algorithm_resumes_too(tmp_path: Path):
     )
     checkpoint = latest_checkpoint(tmp_path)
     assert checkpoint.history_input_scale() == []
+    saved = checkpoint.state()
     model = checkpoint.load(TD3, _env())
     assert model.num_timesteps == 200 and model.replay_buffer.size() == 199
+    # Restored and trained on as MVRL is: the random states back, the schedule and the resume recorded
+    callback = ResumableCheckpointCallback(100, tmp_path)
+    callback.restore(checkpoint)
+    assert th.equal(th.get_rng_state(), saved["random"]["torch"])
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(300 - model.num_timesteps, callback=callback, reset_num_timesteps=False)
+    assert model.num_timesteps == 300 and model.replay_buffer.size() == 299
+    assert any(not th.equal(a, b) for a, b in zip(before, model.policy.parameters(), strict=True))
+    final = latest_checkpoint(tmp_path)
+    assert final.step == 300 and final.resumed_at() == [200]
 
 
 def test_the_callback_refuses_settings_that_cannot_resume(tmp_path: Path):
-    with pytest.raises(ValueError, match="save_freq"):
+    with pytest.raises(ValueError, match="^save_freq must be at least 1, got 0"):
         ResumableCheckpointCallback(0, tmp_path)
-    with pytest.raises(ValueError, match="keep"):
+    with pytest.raises(ValueError, match="^keep must be at least 1, got 0"):
         ResumableCheckpointCallback(10, tmp_path, keep=0)
     with pytest.raises(ValueError, match="SIGUSR2 is both"):
         ResumableCheckpointCallback(10, tmp_path, save_signals=[signal.SIGUSR2], stop_signals=[signal.SIGUSR2])
@@ -302,21 +314,40 @@ TRAIN = [
 def _train(tmp_path: Path, name: str, *extra: str) -> np.ndarray:
     command = [sys.executable, str(ROOT / "train.py"), *TRAIN, "-f", str(tmp_path / name), *extra]
     subprocess.run(command, check=True, capture_output=True, cwd=tmp_path)
+    return np.load(_run_folder(tmp_path, name) / "evaluations.npz")["timesteps"]
+
+
+def _run_folder(tmp_path: Path, name: str) -> Path:
     (run_folder,) = sorted((tmp_path / name / "mvrl").glob("Pendulum-v1_*"))[-1:]
-    return np.load(run_folder / "evaluations.npz")["timesteps"]
+    return run_folder
+
+
+def _observation_count(run_folder: Path) -> float:
+    """The number of observations that the run's saved VecNormalize statistics have seen."""
+    with open(run_folder / "Pendulum-v1" / "vecnormalize.pkl", "rb") as file:
+        return float(pickle.load(file).obs_rms.count)
 
 
 def test_train_py_resumes_with_vec_normalize(tmp_path: Path):
     folder = tmp_path / "checkpoint"
     uninterrupted = _train(tmp_path, "plain")
-    _train(tmp_path, "first", "--checkpoint-freq", "300", "--checkpoint-dir", str(folder))
+    # With the RL Zoo's own checkpoints too (--save-freq), whose schedule the resume must keep
+    resume = ("--checkpoint-freq", "300", "--checkpoint-dir", str(folder), "--save-freq", "200")
+    _train(tmp_path, "first", *resume)
     # As if the run had stopped after its first checkpoint
     shutil.rmtree(folder / "step_600")
     assert latest_checkpoint(folder).step == 300
     assert (latest_checkpoint(folder).vec_normalize_path).is_file()
-    resumed = _train(tmp_path, "second", "--checkpoint-freq", "300", "--checkpoint-dir", str(folder))
+    resumed = _train(tmp_path, "second", *resume)
+    # The RL Zoo's checkpoints after the resume are at the steps of the uninterrupted schedule (every 200 steps)
+    saved = sorted(int(path.name.split("_")[2]) for path in _run_folder(tmp_path, "second").glob("rl_model_*_steps.zip"))
+    assert saved == [400, 600]
     assert list(resumed) == list(uninterrupted) == [100, 200, 300, 400, 500, 600]
     assert latest_checkpoint(folder).resumed_at() == [300]
+    # The normalisation went on from the checkpoint's statistics: they have seen the whole run's observations, as the
+    # uninterrupted run's have (the resume's reset adds one), not only the 300 steps after the resume
+    plain_count = _observation_count(_run_folder(tmp_path, "plain"))
+    assert plain_count > 600 and abs(_observation_count(_run_folder(tmp_path, "second")) - plain_count) <= 1
     # Killed after its final checkpoint, before its results were taken: run again, it trains no step and still leaves
     # the whole run's evaluations
     assert latest_checkpoint(folder).step == 600
@@ -324,6 +355,32 @@ def test_train_py_resumes_with_vec_normalize(tmp_path: Path):
     with pytest.raises(subprocess.CalledProcessError) as error:
         _train(tmp_path, "third", "--checkpoint-freq", "300")
     assert b"--checkpoint-dir" in error.value.stderr
+    # And the other way round: a folder without a frequency would get no checkpoint
+    with pytest.raises(subprocess.CalledProcessError) as error:
+        _train(tmp_path, "fourth", "--checkpoint-dir", str(tmp_path / "elsewhere"))
+    assert b"--checkpoint-dir needs --checkpoint-freq" in error.value.stderr
+
+
+def test_train_py_with_subprocess_envs_stops_after_a_checkpoint_at_sigterm_to_its_group(tmp_path: Path):
+    # A scheduler's or timeout's SIGTERM reaches the whole group: the SubprocVecEnv's workers end at once, and the
+    # main process's next env step fails before a step can write the stop's checkpoint
+    folder = tmp_path / "checkpoint"
+    command = [sys.executable, str(ROOT / "train.py"), *TRAIN, "-f", str(tmp_path / "logs"), "--vec-env", "subproc"]
+    command += ["--checkpoint-freq", "300", "--checkpoint-dir", str(folder)]
+    process = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True, cwd=tmp_path
+    )
+    try:
+        _wait_for(lambda: latest_checkpoint(folder) is not None, seconds=300)
+        os.killpg(process.pid, signal.SIGTERM)
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
+    # Stopped, not failed, and the checkpoint is that of the step it stopped at
+    assert process.returncode == 128 + signal.SIGTERM, stderr[-2000:]
+    step = latest_checkpoint(folder).step
+    assert 300 <= step < 600 and f"SIGTERM: stopped at step {step} after a checkpoint" in stderr
 
 
 def test_train_py_resumes_in_its_own_run_folder_and_keeps_the_earlier_episodes(tmp_path: Path):

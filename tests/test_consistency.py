@@ -147,7 +147,7 @@ def test_readme_figures_are_the_reports() -> None:
     # The results table: the mujoco suite's three tasks, each with MVRL and the oracle
     for task in ("HalfCheetahNoVel-v5", "HopperNoVel-v5", "Walker2dFlicker-v5"):
         assert f"| {task} " in results
-    assert "oracle" in results and "5 seeds" in results or "seeds 1 to 5" in results
+    assert "oracle" in results and ("5 seeds" in results or "seeds 1 to 5" in results)
 
 
 def test_three_seed_results_are_called_indicative() -> None:
@@ -209,7 +209,10 @@ def test_mvrl_runs_only_through_our_launchers() -> None:
 
 
 def test_readme_versions_are_pyprojects() -> None:
-    tomllib = pytest.importorskip("tomllib")
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10: the backport, in the tests extra
+        import tomli as tomllib
     with open(ROOT / "pyproject.toml", "rb") as file:
         project = tomllib.load(file)["project"]
     install = readme_part("install")

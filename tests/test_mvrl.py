@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY_POLICY
+from conftest import TINY_POLICY, perturb
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
@@ -57,6 +57,8 @@ def test_learn_predict_save_load(tmp_path):
 
 def test_plain_load_recreates_an_env_given_by_id(tmp_path):
     model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", seed=0, **SMALL)
+    # Moved off the seed's initial weights, which a load (it reseeds) would rebuild even without loading any
+    perturb(model.policy)
     model.save(tmp_path / "by_id")
     loaded = MVRL.load(tmp_path / "by_id")
     assert loaded.get_env() is not None and loaded.get_env().num_envs == 1
@@ -385,7 +387,7 @@ def test_load_with_a_history_length_that_contradicts_the_saved_model_raises(tmp_
         ({"cluster_freq": 0}, "cluster_freq must be at least 1"),
         ({"cluster_sample_ratio": 1.5}, "cluster_sample_ratio must be in"),
         ({"history_learning_rate": 0.0}, "history_learning_rate must be positive"),
-        ({"clustering_kwargs": {"n_init": 0}}, "n_init"),
+        ({"clustering_kwargs": {"n_init": 0}}, "n_init must be >= 1, got 0"),
     ],
 )
 def test_load_checks_the_values_it_is_given(tmp_path, kwargs, match):

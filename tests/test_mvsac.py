@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 import yaml
-from conftest import TINY_POLICY
+from conftest import TINY_POLICY, assert_zoo_entry_reached
 from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
@@ -90,6 +90,8 @@ def test_mvsac_learns_a_task_that_needs_memory_and_fails_without_history():
 def parameters_after_training(algo, seed: int, **kwargs) -> list[th.Tensor]:
     model = tiny(algo, make_vec_env("Pendulum-v1", n_envs=2), seed=seed, **kwargs)
     model.learn(100)
+    # The clustering case clusters (every 40 steps, 2 envs: at least twice), or it repeats the plain case
+    assert model._n_clusterings >= (2 if kwargs.get("cluster_freq") else 0)
     return [p.detach().clone() for p in model.policy.parameters()]
 
 
@@ -195,10 +197,11 @@ def test_actor_loss_leaves_the_shared_encoder_without_gradient(algo, share):
         return model._actor_loss(critic_features, actions, log_prob.reshape(-1, 1), *extra)
 
     critic_encoder = list(model.critic.features_extractor.parameters())
-    # The actor loss alone, with a backward pass over every parameter: nothing of it reaches the critic's encoder
+    # The actor loss alone, on the features as the training step hands them on (the critic step's, and the actor's
+    # from them), with a backward pass over every parameter: nothing of it reaches the critic's encoder
+    features, _ = model._critic_step(data, model._target_q_values(data, *extra), losses)
     model.policy.zero_grad(set_to_none=True)
-    features = model.critic.features_extractor(*model._current_inputs(data)).detach()
-    actor_features = features if share else model.policy.actor_features(*model._current_inputs(data))
+    actor_features = model._actor_features(data, features)
     actor_loss(features, actor_features).backward()
     assert all(p.grad is None or not p.grad.any() for p in critic_encoder)
     # ... while the actor's MLP (and its own encoder, unshared) gets one
@@ -469,6 +472,8 @@ def test_zoo_entry_builds_and_the_sampler_builds_mvsac(env_id, tmp_path):
     assert manager.config == str(ROOT / "hyperparams" / "mvsac.yml")
     model, _ = manager.setup_experiment()
     assert isinstance(model, ALGOS["mvsac"]) and ALGOS["mvsac"] is MVSAC
+    entries = yaml.safe_load((ROOT / "hyperparams" / "mvsac.yml").read_text())
+    assert_zoo_entry_reached(model, entries.get(env_id, entries.get("default")))
     model.learn(1)
     model.get_env().close()
     if env_id == "PendulumNoVel-v1":

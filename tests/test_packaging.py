@@ -5,8 +5,11 @@ from pathlib import Path
 
 import pytest
 
-# Python 3.11's standard library
-tomllib = pytest.importorskip("tomllib")
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the backport, in the tests extra
+    import tomli as tomllib
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

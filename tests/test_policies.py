@@ -6,7 +6,7 @@ extension points (make_critic, make_actor).
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY_POLICY
+from conftest import TINY_POLICY, perturb
 from gymnasium import spaces
 from torch import nn
 
@@ -71,6 +71,8 @@ def test_truncated_backprop_keeps_features_and_limits_gradients(chunk, grad_step
 
 def test_chunk_size_is_saved_and_loaded(tmp_path):
     model = MVRL("MlpMultiViewPolicy", "Pendulum-v1", history_length=4, policy_kwargs=dict(history_chunk_size=4), seed=0)
+    # Moved off the seed's initial weights, which a load (it reseeds) would rebuild even without loading any
+    perturb(model.policy)
     model.save(tmp_path / "model")
     loaded = MVRL.load(tmp_path / "model")
     extractor = loaded.critic.features_extractor

@@ -15,6 +15,7 @@ import numpy as np
 import optuna
 import pytest
 import yaml
+from conftest import assert_zoo_entry_reached
 from stable_baselines3 import TD3
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
@@ -430,6 +431,9 @@ def test_entry_builds(algo: str, env_id: str, tmp_path: Path):
     assert manager.config == str(HYPERPARAMS / f"{algo}.yml")
     model, _ = manager.setup_experiment()
     assert isinstance(model, ALGOS[algo])
+    # The entry of the task (or the file's default) is what the model was built with
+    entries = load(algo)
+    assert_zoo_entry_reached(model, entries.get(env_id, entries.get("default")))
     model.learn(1)
     observation = model.get_env().reset()
     action, _ = model.predict(observation, episode_start=np.ones(1, dtype=bool), deterministic=True)
@@ -472,7 +476,7 @@ def test_train_continues_with_the_replay_buffer_and_its_windows(tmp_path: Path):
             np.testing.assert_array_equal(window[t, 4 - k], after.observations[t - k, 0])
 
 
-def test_the_seed_of_a_checkpoint_is_added_only_to_a_command_that_gives_none(tmp_path: Path):
+def test_the_seed_of_a_checkpoint_is_added_to_a_command_that_gives_none_or_a_negative_one(tmp_path: Path):
     # Imported here, as the RL Zoo is in this file: importing rl_zoo3 patches gymnasium for the tests after it
     from sb3_mvrl.common.checkpoints import ResumableCheckpointCallback, latest_checkpoint
     from sb3_mvrl.zoo.resume import seed_arguments
@@ -483,8 +487,11 @@ def test_the_seed_of_a_checkpoint_is_added_only_to_a_command_that_gives_none(tmp
     checkpoint = latest_checkpoint(tmp_path)
     assert seed_arguments(["--algo", "mvrl"], checkpoint) == ["--algo", "mvrl", "--seed", "7"]
     # A seed given in any form argparse reads as --seed is the command's own (a different one is then refused)
-    for given in (["--seed", "3"], ["--seed=3"], ["--se", "3"], ["--see=3"]):
+    for given in (["--seed", "3"], ["--seed=3"], ["--se", "3"], ["--see=3"], ["--seed", "0"]):
         assert seed_arguments(given, checkpoint) == given
+    # A negative one asks the RL Zoo for a random seed, which the resume would refuse: the checkpoint's replaces it
+    for given in (["--seed", "-1", "--algo", "mvrl"], ["--algo", "mvrl", "--seed=-1"], ["--se", "-5", "--algo", "mvrl"]):
+        assert sorted(seed_arguments(given, checkpoint)) == sorted(["--algo", "mvrl", "--seed", "7"]), given
 
 
 def test_the_benchmark_runner_reads_the_hyperparameter_folder_that_train_py_reads(tmp_path: Path, monkeypatch):

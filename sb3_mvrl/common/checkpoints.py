@@ -659,6 +659,20 @@ class ResumableCheckpointCallback(CheckpointCallback):
             return False
         return True
 
+    def stopped_when_training_failed(self) -> bool:
+        """
+        After a ``learn`` that raised: was a stop signal waiting for its step? Then the error is most likely the
+        signal's too (a ``SubprocVecEnv``'s workers, in the signalled process group, end at once, and the next env
+        step fails), and the stop goes on as at a step: a checkpoint as of the last completed step, the lock let go,
+        the handlers put back, :attr:`stopped_by` set. Safe to call after training ended normally too.
+
+        :return: whether training was stopped by a stop signal (False: the error is not the stop's, and stands)
+        """
+        if self.stopped_by is None and self._received not in self.stop_signals:
+            return False
+        self.on_training_end()
+        return True
+
     def _on_training_end(self) -> None:
         try:
             if self.num_timesteps != self._last_saved_step:

@@ -54,6 +54,8 @@ def train() -> None:
     if ours.checkpoint_freq < 0:
         raise SystemExit(f"--checkpoint-freq must be at least 0, got {ours.checkpoint_freq}.")
     if ours.checkpoint_freq == 0:
+        if ours.checkpoint_dir is not None:
+            raise SystemExit("--checkpoint-dir needs --checkpoint-freq: without it the run writes no checkpoint there.")
         zoo_train.train()
         return
     if ours.checkpoint_dir is None:

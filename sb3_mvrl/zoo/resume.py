@@ -57,16 +57,25 @@ def seed_arguments(argv: list[str], checkpoint: Checkpoint | None) -> list[str]:
     """
     :param argv: the command line of ``train.py``, without the checkpoint options
     :param checkpoint: the checkpoint the run resumes from (None: a fresh run)
-    :return: ``argv``, with ``--seed`` of the checkpoint added when it gives none (the RL Zoo would draw a random one,
-        and the resume would be refused for it)
+    :return: ``argv``, with ``--seed`` of the checkpoint when it gives none or a negative one (the RL Zoo would draw a
+        random one, and the resume would be refused for it)
     """
-    # argparse takes any unambiguous prefix: of the RL Zoo's options, "--se" and longer name only --seed
-    if any(len(name) >= 4 and "--seed".startswith(name) for name in (argument.split("=", 1)[0] for argument in argv)):
-        return argv
     settings = None if checkpoint is None else checkpoint.settings()
     if settings is None or "seed" not in settings:
         return argv
-    return [*argv, "--seed", str(settings["seed"])]
+    kept, given = [], None
+    arguments = iter(argv)
+    for argument in arguments:
+        name, equals, value = argument.partition("=")
+        # argparse takes any unambiguous prefix: of the RL Zoo's options, "--se" and longer name only --seed
+        if len(name) >= 4 and "--seed".startswith(name):
+            given = value if equals else next(arguments, "")
+            continue
+        kept.append(argument)
+    # A negative seed asks the RL Zoo for a random one, which the resume would refuse: the checkpoint's instead
+    if given is not None and not given.lstrip().startswith("-"):
+        return argv
+    return [*kept, "--seed", str(settings["seed"])]
 
 
 class ResumableExperimentManager(ExperimentManager):
@@ -178,6 +187,10 @@ class ResumableExperimentManager(ExperimentManager):
             # The RL Zoo has loaded the model and its replay buffer: the random states last, since loading reseeds
             self.checkpoint.load_rest(result[0], replay_buffer=False)
             self.checkpoint_callback.restore(self.checkpoint)
+            # The RL Zoo's other callbacks count calls too (its CheckpointCallback saves every --save-freq calls and
+            # names the file by step): they go on from the checkpoint's count, as if training had not stopped
+            for callback in self.callbacks:
+                callback.n_calls = self.checkpoint_callback.n_calls
         return result
 
     def learn(self, model: BaseAlgorithm) -> None:
@@ -196,6 +209,11 @@ class ResumableExperimentManager(ExperimentManager):
     def _learn(self, model: BaseAlgorithm) -> None:
         try:
             self._learn_from_checkpoint(model)
+        except (EOFError, ConnectionError):
+            # --vec-env subproc: a SIGTERM to the process group (a scheduler's, timeout's) ends the env workers too,
+            # and the next env step fails before a step can write the stop's checkpoint: it is written now
+            if self.checkpoint_callback is None or not self.checkpoint_callback.stopped_when_training_failed():
+                raise
         finally:
             # SB3 tells callbacks nothing of a learn() that raised (the RL Zoo catches KeyboardInterrupt and saves)
             if self.checkpoint_callback is not None:
