@@ -20,14 +20,13 @@ Models trained with VecNormalize are refused: the check feeds raw observations.
 
 import argparse
 import json
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-from results_io import append_result, commit, machine
+from results_io import add_model_arguments, append_result, check_raw_observations, model_record
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
@@ -153,55 +152,39 @@ def summarise(episodes: list[dict[str, np.ndarray]], gamma: float, horizon: int)
         "pre_tanh_max": float(np.abs(pre_tanh).max()),
         "pinned": float(((np.abs(pre_tanh) > PINNED_PRE_TANH) & inward).mean()),
         "saturated_inward": float(inward[saturated].mean()) if saturated.any() else 0.0,
-        "q1": float(q1_kept.mean()) if len(q1_kept) else float("nan"),
-        "discounted_return": float(returns_kept.mean()) if len(returns_kept) else float("nan"),
+        # None where no step's discounted tail lies in its episode (episodes no longer than the horizon)
+        "q1": float(q1_kept.mean()) if len(q1_kept) else None,
+        "discounted_return": float(returns_kept.mean()) if len(returns_kept) else None,
         "calibration_steps": int(len(q1_kept)),
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", type=Path, required=True, help="a saved model (.zip)")
-    parser.add_argument("--env", required=True, help="the task it was trained on")
-    parser.add_argument("--algo", choices=sorted(ALGOS), default="mvrl")
+    add_model_arguments(parser, list(ALGOS), RESULTS)
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=2000, help="reset seeds from here (not the training seeds)")
     parser.add_argument("--horizon", type=int, default=500, help="a truncated episode's last steps left out of calibration")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--record", action="store_true", help=f"append the result to {RESULTS.name}")
-    parser.add_argument(
-        "--run", default=None, help="the benchmark run the model is the final model of, as its results folder (long/...)"
-    )
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error("--episodes must be at least 1")
-    if any((folder / "vecnormalize.pkl").is_file() for folder in (args.model.parent, args.model.parent / args.env)):
-        parser.error(f"{args.model} was trained with VecNormalize; the check feeds raw observations")
+    check_raw_observations(parser, args)
     th.set_num_threads(args.threads)
     model = ALGOS[args.algo].load(args.model, device="cpu")
     episodes = [rollout(model, args.env, args.seed + i) for i in range(args.episodes)]
     summary = summarise(episodes, model.gamma, args.horizon)
     print(json.dumps(summary, indent=1))
     if args.record:
-        append_result(
-            RESULTS,
-            {
-                "model": str(args.model),
-                "run": args.run,
-                "num_timesteps": int(model.num_timesteps),
-                "env": args.env,
-                "algo": args.algo,
-                "episodes": args.episodes,
-                "seed": args.seed,
-                "horizon": args.horizon,
-                "pinned_pre_tanh": PINNED_PRE_TANH,
-                **summary,
-                "threads": args.threads,
-                "commit": commit(),
-                "machine": machine(),
-                "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            },
+        record = model_record(
+            args,
+            model.num_timesteps,
+            episodes=args.episodes,
+            seed=args.seed,
+            horizon=args.horizon,
+            pinned_pre_tanh=PINNED_PRE_TANH,
+            **summary,
         )
+        append_result(RESULTS, record)
 
 
 if __name__ == "__main__":

@@ -246,6 +246,11 @@ def probe_lines(runs: list[Run], probes: Path) -> list[str]:
     ]
 
 
+def _number(value: float | None) -> str:
+    """:return: ``value`` with one decimal, or a dash for None (not measured)"""
+    return "-" if value is None else f"{value:.1f}"
+
+
 def policy_check_lines(runs: list[Run], checks: Path) -> list[str]:
     """
     :param runs: every run of the suite
@@ -259,7 +264,7 @@ def policy_check_lines(runs: list[Run], checks: Path) -> list[str]:
         rows.append(
             f"| {record['run'].removeprefix('long/')} | {record['return']:.1f} | {velocity} | {record['saturated']:.3f} | "
             f"{record['pre_tanh_mean']:.2f} / {record['pre_tanh_max']:.1f} | {record['pinned']:.3f} | "
-            f"{record['q1']:.1f} / {record['discounted_return']:.1f} | {record['episodes']} |"
+            f"{_number(record['q1'])} / {_number(record['discounted_return'])} | {record['episodes']} |"
         )
     if not rows:
         return []

@@ -1,9 +1,11 @@
 """What every benchmark script records with its results: the machine, the commit, and one JSON line per result."""
 
+import argparse
 import json
 import os
 import platform
 import subprocess
+from datetime import datetime, timezone
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -102,3 +104,58 @@ def append_result(path: Path, result: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("a") as file:
         file.write(json.dumps(result) + "\n")
+
+
+def add_model_arguments(parser: argparse.ArgumentParser, algos: list[str], results: Path) -> None:
+    """
+    The options of a script that looks into one saved model: ``--model``, ``--env``, ``--algo``, ``--threads``,
+    ``--record`` and ``--run``.
+
+    :param parser: the script's parser
+    :param algos: the algorithms it loads
+    :param results: the JSON-lines file that ``--record`` appends to
+    """
+    parser.add_argument("--model", type=Path, required=True, help="a saved model (.zip)")
+    parser.add_argument("--env", required=True, help="the task it was trained on")
+    parser.add_argument("--algo", choices=sorted(algos), default="mvrl")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--record", action="store_true", help=f"append the result to {results.name}")
+    parser.add_argument(
+        "--run",
+        default=None,
+        help="the benchmark run the model is the final model of, as its results folder (long/mvrl/HalfCheetahNoVel-v5_1): "
+        "report.py long then shows the record with the run",
+    )
+
+
+def check_raw_observations(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """
+    Refuse a model trained with VecNormalize: the scripts feed it raw observations.
+
+    :param parser: the script's parser (its error exits)
+    :param args: the parsed options of :func:`add_model_arguments`
+    """
+    # Beside a checkpoint's model, or in the RL Zoo's run folder (<run>/<env>.zip and <run>/<env>/vecnormalize.pkl)
+    if any((folder / "vecnormalize.pkl").is_file() for folder in (args.model.parent, args.model.parent / args.env)):
+        parser.error(f"{args.model} was trained with VecNormalize; this script feeds it raw observations")
+
+
+def model_record(args: argparse.Namespace, num_timesteps: int, **fields: Any) -> dict[str, Any]:
+    """
+    :param args: the parsed options of :func:`add_model_arguments`
+    :param num_timesteps: the model's steps of training
+    :param fields: the script's own fields
+    :return: the record of a result on one model: which model, the fields, and what the numbers depend on
+    """
+    return {
+        "model": str(args.model),
+        "run": args.run,
+        "num_timesteps": int(num_timesteps),
+        "env": args.env,
+        "algo": args.algo,
+        **fields,
+        "threads": args.threads,
+        "commit": commit(),
+        "machine": machine(),
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }

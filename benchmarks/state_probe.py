@@ -20,14 +20,13 @@ Models trained with VecNormalize are refused: the probe reads raw observations.
 
 import argparse
 import json
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-from results_io import append_result, commit, machine
+from results_io import add_model_arguments, append_result, check_raw_observations, model_record
 
 import sb3_mvrl  # noqa: F401  (registers the partially observed task ids)
 from sb3_mvrl import MVRL, MVSAC
@@ -136,27 +135,15 @@ def probe(data: list[dict[str, np.ndarray]], alpha: float) -> dict[str, np.ndarr
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", type=Path, required=True, help="a saved MVRL or MVSAC model (.zip)")
-    parser.add_argument("--env", required=True, help="the partially observed task it was trained on")
-    parser.add_argument("--algo", choices=sorted(ALGOS), default="mvrl")
+    add_model_arguments(parser, list(ALGOS), RESULTS)
     parser.add_argument("--episodes", type=int, default=4, help="episodes: all but the last fit the probe")
     parser.add_argument("--noise", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=1000, help="reset seeds from here (not the training seeds)")
     parser.add_argument("--alpha", type=float, default=1e-3)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--record", action="store_true", help=f"append the result to {RESULTS.name}")
-    parser.add_argument(
-        "--run",
-        default=None,
-        help="the benchmark run the model is the final model of, as its results folder (long/mvrl/HalfCheetahNoVel-v5_1): "
-        "report.py long then shows the record with the run",
-    )
     args = parser.parse_args()
     if args.episodes < 2:
         parser.error("--episodes must be at least 2: one to score the probe on, the others to fit it")
-    # Beside a checkpoint's model, or in the RL Zoo's run folder (<run>/<env>.zip and <run>/<env>/vecnormalize.pkl)
-    if any((folder / "vecnormalize.pkl").is_file() for folder in (args.model.parent, args.model.parent / args.env)):
-        parser.error(f"{args.model} was trained with VecNormalize; the probe reads raw observations")
+    check_raw_observations(parser, args)
     th.set_num_threads(args.threads)
     model = ALGOS[args.algo].load(args.model, device="cpu")
     data = collect(model.policy, args.env, args.episodes, args.noise, args.seed)
@@ -167,28 +154,19 @@ def main() -> None:
     for name, values in summary.items():
         print(f"{name:>17}: R^2 {values['removed']:.3f} on the removed dimensions, {values['all']:.3f} on all")
     if args.record:
-        append_result(
-            RESULTS,
-            {
-                "model": str(args.model),
-                "run": args.run,
-                "num_timesteps": int(model.num_timesteps),
-                "env": args.env,
-                "algo": args.algo,
-                "episodes": args.episodes,
-                "steps": int(sum(len(episode["state"]) for episode in data)),
-                "noise": args.noise,
-                "seed": args.seed,
-                "alpha": args.alpha,
-                "removed": target if removed else [],
-                "r2": summary,
-                "r2_per_dimension": {name: np.round(values, 4).tolist() for name, values in r2.items()},
-                "threads": args.threads,
-                "commit": commit(),
-                "machine": machine(),
-                "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            },
+        record = model_record(
+            args,
+            model.num_timesteps,
+            episodes=args.episodes,
+            steps=int(sum(len(episode["state"]) for episode in data)),
+            noise=args.noise,
+            seed=args.seed,
+            alpha=args.alpha,
+            removed=target if removed else [],
+            r2=summary,
+            r2_per_dimension={name: np.round(values, 4).tolist() for name, values in r2.items()},
         )
+        append_result(RESULTS, record)
         print(json.dumps(summary))
 
 

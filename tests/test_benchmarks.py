@@ -1,5 +1,6 @@
 """The benchmark runner: its suites, the hyperparameters it passes to train.py, resuming, and the Ray backend."""
 
+import argparse
 import ast
 import inspect
 import json
@@ -913,6 +914,30 @@ def test_the_state_probe_scores_what_a_linear_map_recovers_and_names_the_removed
     assert set(state_probe.probe(data, alpha=1e-3)) == {"features", "observation", "two_observations"}
 
 
+def test_a_model_script_refuses_a_normalised_model_and_records_what_it_ran(tmp_path: Path):
+    parser = argparse.ArgumentParser()
+    results_io.add_model_arguments(parser, ["mvrl", "td3"], tmp_path / "out.jsonl")
+    model = tmp_path / "run" / "Pendulum-v1.zip"
+    args = parser.parse_args(["--model", str(model), "--env", "Pendulum-v1", "--algo", "td3", "--run", "long/x"])
+    results_io.check_raw_observations(parser, args)
+    # The RL Zoo keeps VecNormalize's statistics in <run>/<env>/vecnormalize.pkl
+    (tmp_path / "run" / "Pendulum-v1").mkdir(parents=True)
+    (tmp_path / "run" / "Pendulum-v1" / "vecnormalize.pkl").write_bytes(b"")
+    with pytest.raises(SystemExit):
+        results_io.check_raw_observations(parser, args)
+    record = results_io.model_record(args, 1000.0, seed=3)
+    assert {key: record[key] for key in ("model", "run", "num_timesteps", "env", "algo", "seed", "threads")} == {
+        "model": str(model),
+        "run": "long/x",
+        "num_timesteps": 1000,
+        "env": "Pendulum-v1",
+        "algo": "td3",
+        "seed": 3,
+        "threads": 1,
+    }
+    assert record["commit"] == results_io.commit() and record["machine"] == results_io.machine()
+
+
 def test_the_policy_check_measures_saturation_and_calibration():
     import policy_check
 
@@ -941,6 +966,9 @@ def test_the_policy_check_measures_saturation_and_calibration():
     assert summary["q1"] == pytest.approx(np.mean([10, 20, 10, 20, 99]))
     assert summary["discounted_return"] == pytest.approx(np.mean([3, 2, 3, 2, 1]))
     assert summary["return"] == 3.0 and summary["x_velocity"] == 2.0 and summary["pre_tanh_max"] == 6.0
+    # No step's tail inside a truncated episode no longer than the horizon: not measured (None, which JSON has)
+    short = policy_check.summarise([truncated], gamma=1.0, horizon=3)
+    assert short["q1"] is None and short["discounted_return"] is None and short["calibration_steps"] == 0
 
     # On a model: the check acts as predict does (the same rewards, step for step), and its gradient is the critic's
     model = MVRL("MlpMultiViewPolicy", "PendulumNoVel-v1", learning_starts=10, buffer_size=100, seed=1)
