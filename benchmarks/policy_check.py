@@ -26,7 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from results_io import add_model_arguments, append_result, check_raw_observations, model_record
+from results_io import add_model_arguments, append_result, load_model, model_record
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
@@ -168,9 +168,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error("--episodes must be at least 1")
-    check_raw_observations(parser, args)
-    th.set_num_threads(args.threads)
-    model = ALGOS[args.algo].load(args.model, device="cpu")
+    model = load_model(parser, args, ALGOS)
     episodes = [rollout(model, args.env, args.seed + i) for i in range(args.episodes)]
     summary = summarise(episodes, model.gamma, args.horizon)
     print(json.dumps(summary, indent=1))

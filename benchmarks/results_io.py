@@ -128,16 +128,23 @@ def add_model_arguments(parser: argparse.ArgumentParser, algos: list[str], resul
     )
 
 
-def check_raw_observations(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+def load_model(parser: argparse.ArgumentParser, args: argparse.Namespace, algos: dict[str, Any]) -> Any:
     """
-    Refuse a model trained with VecNormalize: the scripts feed it raw observations.
+    Load the model of :func:`add_model_arguments`' options on the CPU, with ``--threads`` torch threads. A model
+    trained with VecNormalize is refused: the scripts feed it raw observations.
 
     :param parser: the script's parser (its error exits)
-    :param args: the parsed options of :func:`add_model_arguments`
+    :param args: the parsed options
+    :param algos: the algorithm class of each ``--algo`` name
+    :return: the model
     """
     # Beside a checkpoint's model, or in the RL Zoo's run folder (<run>/<env>.zip and <run>/<env>/vecnormalize.pkl)
     if any((folder / "vecnormalize.pkl").is_file() for folder in (args.model.parent, args.model.parent / args.env)):
         parser.error(f"{args.model} was trained with VecNormalize; this script feeds it raw observations")
+    import torch as th
+
+    th.set_num_threads(args.threads)
+    return algos[args.algo].load(args.model, device="cpu")
 
 
 def model_record(args: argparse.Namespace, num_timesteps: int, **fields: Any) -> dict[str, Any]:

@@ -26,7 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from results_io import add_model_arguments, append_result, check_raw_observations, model_record
+from results_io import add_model_arguments, append_result, load_model, model_record
 
 import sb3_mvrl  # noqa: F401  (registers the partially observed task ids)
 from sb3_mvrl import MVRL, MVSAC
@@ -143,9 +143,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 2:
         parser.error("--episodes must be at least 2: one to score the probe on, the others to fit it")
-    check_raw_observations(parser, args)
-    th.set_num_threads(args.threads)
-    model = ALGOS[args.algo].load(args.model, device="cpu")
+    model = load_model(parser, args, ALGOS)
     data = collect(model.policy, args.env, args.episodes, args.noise, args.seed)
     r2 = probe(data, args.alpha)
     removed = removed_dimensions(gym.make(args.env))

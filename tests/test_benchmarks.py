@@ -919,12 +919,18 @@ def test_a_model_script_refuses_a_normalised_model_and_records_what_it_ran(tmp_p
     results_io.add_model_arguments(parser, ["mvrl", "td3"], tmp_path / "out.jsonl")
     model = tmp_path / "run" / "Pendulum-v1.zip"
     args = parser.parse_args(["--model", str(model), "--env", "Pendulum-v1", "--algo", "td3", "--run", "long/x"])
-    results_io.check_raw_observations(parser, args)
+    TD3("MlpPolicy", "Pendulum-v1", buffer_size=10, seed=4).save(model)
+    threads = th.get_num_threads()
+    try:
+        loaded = results_io.load_model(parser, args, {"td3": TD3})
+        assert isinstance(loaded, TD3) and loaded.seed == 4 and th.get_num_threads() == 1
+    finally:
+        th.set_num_threads(threads)
     # The RL Zoo keeps VecNormalize's statistics in <run>/<env>/vecnormalize.pkl
     (tmp_path / "run" / "Pendulum-v1").mkdir(parents=True)
     (tmp_path / "run" / "Pendulum-v1" / "vecnormalize.pkl").write_bytes(b"")
     with pytest.raises(SystemExit):
-        results_io.check_raw_observations(parser, args)
+        results_io.load_model(parser, args, {"td3": TD3})
     record = results_io.model_record(args, 1000.0, seed=3)
     assert {key: record[key] for key in ("model", "run", "num_timesteps", "env", "algo", "seed", "threads")} == {
         "model": str(model),
