@@ -677,6 +677,39 @@ def test_handlers_left_by_a_learn_that_raised_are_put_back_and_a_late_second_sto
         signal.signal(signal.SIGUSR2, original)
 
 
+class _EnvsEndAtStep(BaseCallback):
+    """Stands for an evaluation on SubprocVecEnv workers that a SIGTERM to the group ended: at ``step`` the signal
+    arrives and the evaluation's env step fails, before the checkpoint callback's turn."""
+
+    def __init__(self, step: int):
+        super().__init__()
+        self.step = step
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps == self.step:
+            signal.raise_signal(signal.SIGTERM)
+            raise EOFError("the env worker ended")
+        return True
+
+
+def test_a_stop_whose_envs_ended_first_writes_the_checkpoint_of_the_models_step(tmp_path: Path):
+    callback = ResumableCheckpointCallback(100, tmp_path, stop_signals=[signal.SIGTERM])
+    model = _model(_env())
+    with pytest.raises(EOFError):
+        model.learn(400, callback=[_EnvsEndAtStep(250), callback])
+    # Not this callback's step yet (it is after the failing one): still it writes the model's, and notes the stop
+    assert callback.stopped_when_training_failed() and callback.stopped_by == signal.SIGTERM
+    checkpoint = latest_checkpoint(tmp_path)
+    assert checkpoint.step == 250 and checkpoint.load(MVRL, _env()).num_timesteps == 250
+    assert checkpoint.state()["step"] == 250 and callback.n_calls == 250
+    # The handlers are put back and the folder's lock let go: another writer may take it
+    assert signal.getsignal(signal.SIGTERM) != callback._note_signal
+    assert tmp_path.resolve() not in checkpoints._writer_locks
+    # An error with no stop signal behind it stands
+    other = ResumableCheckpointCallback(100, tmp_path / "other", stop_signals=[signal.SIGTERM])
+    assert not other.stopped_when_training_failed()
+
+
 def test_a_checkpoint_at_a_signal_leaves_training_bitwise_as_it_was(tmp_path: Path):
     def trained(*callbacks: BaseCallback) -> dict[str, th.Tensor]:
         model = _model(_env())

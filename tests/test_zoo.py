@@ -487,7 +487,7 @@ def test_the_seed_of_a_checkpoint_is_added_to_a_command_that_gives_none_or_a_neg
     checkpoint = latest_checkpoint(tmp_path)
     assert seed_arguments(["--algo", "mvrl"], checkpoint) == ["--algo", "mvrl", "--seed", "7"]
     # A seed given in any form argparse reads as --seed is the command's own (a different one is then refused)
-    for given in (["--seed", "3"], ["--seed=3"], ["--se", "3"], ["--see=3"], ["--seed", "0"]):
+    for given in (["--seed", "3"], ["--seed=3"], ["--se", "3"], ["--see=3"], ["--seed", "0"], ["--seed", "--progress"]):
         assert seed_arguments(given, checkpoint) == given
     # A negative one asks the RL Zoo for a random seed, which the resume would refuse: the checkpoint's replaces it
     for given in (["--seed", "-1", "--algo", "mvrl"], ["--algo", "mvrl", "--seed=-1"], ["--se", "-5", "--algo", "mvrl"]):

@@ -670,6 +670,11 @@ class ResumableCheckpointCallback(CheckpointCallback):
         """
         if self.stopped_by is None and self._received not in self.stop_signals:
             return False
+        # A callback before this one (an evaluation on envs that ended too) may have failed in the step this one did
+        # not get to: the checkpoint is of the model's step, with this callback's counters where that step puts them
+        if self.model.num_timesteps != self.num_timesteps:
+            self.n_calls += (self.model.num_timesteps - self.num_timesteps) // self.model.n_envs
+            self.num_timesteps = self.model.num_timesteps
         self.on_training_end()
         return True
 

@@ -72,9 +72,14 @@ def seed_arguments(argv: list[str], checkpoint: Checkpoint | None) -> list[str]:
             given = value if equals else next(arguments, "")
             continue
         kept.append(argument)
-    # A negative seed asks the RL Zoo for a random one, which the resume would refuse: the checkpoint's instead
-    if given is not None and not given.lstrip().startswith("-"):
-        return argv
+    if given is not None:
+        try:
+            # A negative seed asks the RL Zoo for a random one, which the resume would refuse: the checkpoint's instead
+            if int(given) >= 0:
+                return argv
+        except ValueError:
+            # No seed (a missing value, another option): argparse's error to give
+            return argv
     return [*kept, "--seed", str(settings["seed"])]
 
 
