@@ -6,6 +6,7 @@ import inspect
 import os
 import subprocess
 import sys
+import types
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -340,6 +341,27 @@ def test_default_config(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
         assert default_config("td3", ENV_ID) is None
     (tmp_path / "mvrl.yml").write_text("default: {}\n")
     assert default_config("mvrl", ENV_ID) == (tmp_path / "mvrl.yml").resolve()
+
+
+def test_default_config_reaches_wandb(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    import sb3_mvrl.zoo  # noqa: F401  (our files become the default)
+
+    # rl_zoo3.train with --track gives wandb.init a copy of the arguments, conf_file None, before the manager exists
+    class Config(dict):
+        def update(self, values: dict, allow_val_change: bool = False) -> None:
+            assert allow_val_change
+            super().update(values)
+
+    wandb = types.ModuleType("wandb")
+    wandb.run = types.SimpleNamespace(config=Config(conf_file=None))  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "wandb", wandb)
+    for track, recorded in ((False, None), (True, str(HYPERPARAMS / "mvrl.yml"))):
+        args = argparse.Namespace(conf_file=None, track=track)
+        ExperimentManager(args, "mvrl", ENV_ID, str(tmp_path), n_timesteps=1, eval_freq=-1, verbose=0)
+        assert args.conf_file == str(HYPERPARAMS / "mvrl.yml")
+        assert wandb.run.config == {"conf_file": recorded}
 
 
 def test_cli_usage(capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch):

@@ -4,6 +4,7 @@ import contextlib
 import functools
 import inspect
 import os
+import sys
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -94,6 +95,15 @@ def default_config(algo: str, env_id: str) -> Path | None:
     return None
 
 
+def _record_in_wandb(namespace: Any, conf_file: str) -> None:
+    # With --track, rl_zoo3.train gives W&B a copy of the arguments before the experiment manager is built
+    if not getattr(namespace, "track", False) or "wandb" not in sys.modules:
+        return
+    run = sys.modules["wandb"].run
+    if run is not None:
+        run.config.update({"conf_file": conf_file}, allow_val_change=True)
+
+
 def _patch_default_config() -> None:
     original = exp_manager.ExperimentManager.__init__
     if getattr(original, _PATCHED, False):
@@ -111,6 +121,7 @@ def _patch_default_config() -> None:
                 namespace = bound.arguments["args"]
                 if getattr(namespace, "conf_file", "") is None:
                     namespace.conf_file = str(config)
+                    _record_in_wandb(namespace, str(config))
         original(*bound.args, **bound.kwargs)
 
     setattr(__init__, _PATCHED, True)
