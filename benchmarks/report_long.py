@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import report
 from report import Run, first_step_at, load_runs, mean_std, sort_names, summary
+from run import CHECKPOINT_FREQ
 
 # The RL Zoo's benchmark.md figures for TD3 at 1e6 steps: single runs on the v3 tasks. HalfCheetah's reward is the
 # same in v5; Hopper's and Walker2d's healthy reward changed, so those two lines are indicative only
@@ -287,10 +288,13 @@ def policy_check_lines(runs: list[Run], checks: Path) -> list[str]:
 def scale_records(folder: Path) -> list[dict]:
     """
     :param folder: a run's results folder
-    :return: its ``history_input_scale.jsonl`` records (none for a model without a history GRU)
+    :return: its ``history_input_scale.jsonl`` records at the regular checkpoints, every ``CHECKPOINT_FREQ`` steps
+        (none for a model without a history GRU). Those of the checkpoints written at a stop are left out, so that
+        the first, the middle and the stale record do not depend on when the sittings stopped.
     """
     path = folder / "history_input_scale.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line] if path.is_file() else []
+    records = [json.loads(line) for line in path.read_text().splitlines() if line] if path.is_file() else []
+    return [record for record in records if record["step"] % CHECKPOINT_FREQ == 0]
 
 
 def scale_line(label: str, records: list[dict]) -> str:
@@ -349,10 +353,10 @@ def long_section(results: Path, docs: Path) -> str:
             "",
             "### The history GRU's input scale",
             "",
-            "At each checkpoint (every 5e4 steps) the RMS per observed dimension of the GRU's scaled input over the newest "
-            "1e4 transitions. A scale fitted on the exploration steps goes stale when the agent later reaches faster "
-            f"states: the largest scaled RMS then grows. Stale: some dimension at {STALE_FACTOR:g}× its value at the "
-            "first checkpoint.",
+            f"At each regular checkpoint (every {CHECKPOINT_FREQ / 1e3:.0f}k steps; those written at a stop are left out) "
+            "the RMS per observed dimension of the GRU's scaled input over the newest 1e4 transitions. A scale fitted on "
+            "the exploration steps goes stale when the agent later reaches faster states: the largest scaled RMS then "
+            f"grows. Stale: some dimension at {STALE_FACTOR:g}× its value at the first regular checkpoint.",
             "",
             "| run | largest scaled RMS: first / middle / last checkpoint | stale from |",
             "|---|---|---|",

@@ -89,10 +89,17 @@ def test_the_input_scale_table_says_when_the_scale_went_stale(tmp_path: Path):
         {"step": 50_000 * (i + 1), "scaled_rms": [1.0, 1.5 + 0.1 * i], "raw_rms": [1.0, 3.0], "divisor": [1, 2]}
         for i in range(20)
     ]
-    (out / "history_input_scale.jsonl").write_text("".join(json.dumps(record) + "\n" for record in records))
+    # Checkpoints written at a stop, between the regular ones: an early one with a small RMS, which as the first
+    # record would make the scale stale from the next one on, and two that would move the middle record
+    stops = [
+        {"step": step, "scaled_rms": [1.0, rms], "raw_rms": [1.0, 3.0], "divisor": [1, 2]}
+        for step, rms in ((18_577, 0.5), (263_550, 9.0), (330_364, 9.0))
+    ]
+    lines = sorted(records + stops, key=lambda record: record["step"])
+    (out / "history_input_scale.jsonl").write_text("".join(json.dumps(record) + "\n" for record in lines))
     section = report_long.long_section(results, tmp_path)
     row = next(line for line in section.splitlines() if line.startswith("| mvrl HalfCheetahNoVel-v5_1 |"))
-    # 1.5 doubles to 3.0 at the 16th record (1.5 + 1.5), step 800k
+    # 1.5 doubles to 3.0 at the 16th regular record (1.5 + 1.5), step 800k; the stops' records count for nothing
     assert row == "| mvrl HalfCheetahNoVel-v5_1 | 1.50 (dim 1) at 50k / 2.50 (dim 1) at 550k / 3.40 (dim 1) at 1000k | 800k |"
 
 
