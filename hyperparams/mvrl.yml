@@ -19,7 +19,8 @@ default: &mujoco-defaults
 # the RMS fitted on the exploration steps (docs/design.md, "One input scaling for every task"); on HalfCheetahNoVel-v5,
 # HopperNoVel-v5 and Hopper-v5 that divides nothing. Walker2d-v5 and Hopper-v5 are at the defaults since their tuning
 # runs (118% and 245% of TD3, seeds 100 and 101). HalfCheetah-v5 keeps a per-task scale, each dimension divided by
-# max(1, its running RMS): the default reached 81.5% of TD3 there (tuning seeds 100 to 103), short of the rule's 90%.
+# max(1, its running RMS): the default reached 81.5% of TD3 there (tuning seeds 100 to 103), short of the rule's 90%,
+# and 66.5% at 1e6 steps (the long suite, seed 1).
 HalfCheetah-v5:
   <<: *mujoco-defaults
   policy_kwargs: "dict(net_arch=[400, 300], history_unit_scale=True, history_scale_bound=1.0, history_scale_fixed=False)"
