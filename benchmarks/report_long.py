@@ -347,7 +347,7 @@ def long_section(results: Path, docs: Path) -> str:
             lines += ["", f"The dashed line: {reference[0]}, {reference[1]:.0f}; a reference line, not a baseline."]
     lines += probe_lines(runs, results.parent / "state_probe.jsonl")
     lines += policy_check_lines(runs, results.parent / "policy_check.jsonl")
-    scaled = [(folder, scale_records(folder)) for folder in sorted(results.glob("*/*")) if scale_records(folder)]
+    scaled = [(folder, records) for folder in sorted(results.glob("*/*")) if (records := scale_records(folder))]
     if scaled:
         lines += [
             "",
